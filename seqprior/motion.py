@@ -1,0 +1,134 @@
+"""The motion container and the one canonical feature layout.
+
+Layout of a motion feature vector, per frame (D = 139), batch-first ``(B, T, D)`` everywhere:
+``[root position (3) | root orientation 6D (6) | 21 local joint rotations 6D (126) | foot contacts (4)]``
+Positions are in the gravity-view frame (Y up, metres, static camera at the origin looking along +Z
+projected on the ground); contacts are in [0, 1] for left_ankle, left_foot, right_ankle, right_foot.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import torch
+from torch import Tensor
+
+from .rotations import matrix_to_rot6d, rot6d_to_matrix
+from .skeleton import NUM_JOINTS, NUM_SCALES, SKELETON, forward_kinematics, scaled_offsets
+
+ROOT_POS = slice(0, 3)
+ROOT_ROT = slice(3, 9)
+LOCAL_ROT = slice(9, 9 + 6 * (NUM_JOINTS - 1))
+CONTACTS = slice(LOCAL_ROT.stop, LOCAL_ROT.stop + 4)
+ROTATIONS = slice(ROOT_ROT.start, LOCAL_ROT.stop)   # all 22 joints' 6D, root first
+FEATURE_DIM = CONTACTS.stop
+NUM_CONTACTS = 4
+
+
+def pack_features(root_pos: Tensor, rot: Tensor, contacts: Tensor) -> Tensor:
+    """(..., T, 3), (..., T, J, 3, 3), (..., T, 4) -> (..., T, D)."""
+    r6 = matrix_to_rot6d(rot).flatten(-2)                                  # (..., T, J*6)
+    return torch.cat([root_pos, r6, contacts], dim=-1)
+
+
+def unpack_features(x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(..., T, D) -> root_pos (..., T, 3), rot (..., T, J, 3, 3), contacts (..., T, 4)."""
+    r6 = x[..., ROTATIONS].unflatten(-1, (NUM_JOINTS, 6))
+    return x[..., ROOT_POS], rot6d_to_matrix(r6), x[..., CONTACTS]
+
+
+def feature_joint_mask(joint_mask: Tensor) -> Tensor:
+    """Expand a per-joint mask to features: (..., J) bool -> (..., D) bool. A joint's rotation is
+    known when the joint is; the root position goes with the pelvis; contacts with the feet."""
+    root = joint_mask[..., :1]
+    rot = joint_mask.repeat_interleave(6, dim=-1)
+    feet = joint_mask[..., list(SKELETON.contact_joints)]
+    return torch.cat([root.expand(*root.shape[:-1], 3), rot, feet], dim=-1)
+
+
+@dataclass
+class Motion:
+    """A batch of motions. root_pos (B, T, 3), rot (B, T, J, 3, 3) local (rot[:, :, 0] = root),
+    contacts (B, T, 4), scales (B, 4) bone-length scales, fps. World frame: Y up, metres."""
+    root_pos: Tensor
+    rot: Tensor
+    contacts: Tensor
+    scales: Tensor = field(default=None)
+    fps: float = 30.0
+
+    def __post_init__(self):
+        if self.root_pos.dim() == 2:  # a single motion: add the batch dim
+            self.root_pos, self.rot, self.contacts = self.root_pos[None], self.rot[None], self.contacts[None]
+            if self.scales is not None and self.scales.dim() == 1:
+                self.scales = self.scales[None]
+        B, T, J, _, _ = self.rot.shape
+        if J != NUM_JOINTS or self.root_pos.shape != (B, T, 3) or self.contacts.shape != (B, T, 4):
+            raise ValueError(f"Motion: inconsistent shapes {tuple(self.root_pos.shape)}, "
+                             f"{tuple(self.rot.shape)}, {tuple(self.contacts.shape)}")
+        if self.scales is None:
+            self.scales = torch.ones(B, NUM_SCALES, dtype=self.root_pos.dtype, device=self.root_pos.device)
+
+    @property
+    def batch(self) -> int:
+        return self.root_pos.shape[0]
+
+    @property
+    def frames(self) -> int:
+        return self.root_pos.shape[1]
+
+    @classmethod
+    def from_features(cls, x: Tensor, scales: Tensor | None = None, fps: float = 30.0) -> "Motion":
+        """x: (B, T, D) features."""
+        root, rot, contacts = unpack_features(x)
+        return cls(root, rot, contacts.clamp(0, 1), scales, fps)
+
+    def features(self) -> Tensor:
+        """(B, T, D)."""
+        return pack_features(self.root_pos, self.rot, self.contacts)
+
+    def offsets(self) -> Tensor:
+        """(B, 1, J, 3) bone offsets for this motion's scales."""
+        return scaled_offsets(self.scales)[:, None]
+
+    def fk(self) -> tuple[Tensor, Tensor]:
+        """World joint positions (B, T, J, 3) and global rotations (B, T, J, 3, 3)."""
+        return forward_kinematics(self.root_pos, self.rot, self.offsets())
+
+    def joint_positions(self) -> Tensor:
+        """(T, J, 3) for a single motion, (B, T, J, 3) for a batch. World, metres."""
+        pos = self.fk()[0]
+        return pos[0] if self.batch == 1 else pos
+
+    def __getitem__(self, i) -> "Motion":
+        sl = slice(i, i + 1) if isinstance(i, int) else i
+        return Motion(self.root_pos[sl], self.rot[sl], self.contacts[sl], self.scales[sl], self.fps)
+
+    def detach(self) -> "Motion":
+        return replace(self, root_pos=self.root_pos.detach(), rot=self.rot.detach(),
+                       contacts=self.contacts.detach(), scales=self.scales.detach())
+
+    def save_usd(self, path, camera=None, names=None) -> None:
+        """Write every motion of the batch as one person (SkelRoot) of a USD stage."""
+        from .usd_export import write_usd
+        write_usd(path, self, camera=camera, names=names)
+
+
+@dataclass(frozen=True)
+class FeatureStats:
+    """Per-feature normalisation. mean, std: (D,)."""
+    mean: Tensor
+    std: Tensor
+
+    def normalize(self, x: Tensor) -> Tensor:
+        return (x - self.mean.to(x)) / self.std.to(x)
+
+    def denormalize(self, x: Tensor) -> Tensor:
+        return x * self.std.to(x) + self.mean.to(x)
+
+    @classmethod
+    def from_data(cls, x: Tensor, min_std: float = 0.02) -> "FeatureStats":
+        """x: (N, T, D) -> stats over N and T; std floored so rarely-moving features are not blown up."""
+        flat = x.reshape(-1, x.shape[-1]).double()
+        return cls(flat.mean(0).float(), flat.std(0).clamp(min=min_std).float())
+
+    def state_dict(self) -> dict:
+        return {"mean": self.mean, "std": self.std}
