@@ -1,0 +1,103 @@
+"""2D keypoint formats as virtual markers on the skeleton.
+
+Each detector keypoint is a joint plus an offset in that joint's frame:
+``marker = p_joint + G_joint @ offset`` (column vectors, see ``seqprior.rotations``). The rest pose is a
+T-pose with identity global rotations, so offsets are given in rest-world axes (Y up, +Z forward,
++X the person's left). One table per format in ``assets/keypoints/NAME.json``.
+
+The canonical keypoint set is OpenPose BODY_25 order (25 slots); every format maps its keypoints to
+slots (or to none). Keypoints that share a slot share joint and offset across formats, so converting
+to canonical loses nothing but the keypoints without a slot.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+
+import torch
+from torch import Tensor
+
+from .skeleton import ASSETS, JOINT_NAMES
+
+FORMATS = ("body25", "coco18", "coco17", "mediapipe33")
+
+
+@dataclass(frozen=True)
+class KeypointFormat:
+    name: str
+    names: tuple[str, ...]
+    joints: tuple[int, ...]                              # per keypoint: skeleton joint index
+    offsets: tuple[tuple[float, float, float], ...]      # (K, 3) in the joint's frame, metres
+    slots: tuple[int, ...]                               # per keypoint: canonical slot, -1 for none
+    flip: tuple[int, ...]                                # per keypoint: its left/right mirror index
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def offsets_tensor(self, dtype=torch.float32, device=None) -> Tensor:
+        """(K, 3) marker offsets."""
+        return torch.tensor(self.offsets, dtype=dtype, device=device)
+
+
+@lru_cache(maxsize=None)
+def load_format(name: str) -> KeypointFormat:
+    """Read ``assets/keypoints/NAME.json``. Raises ValueError for an unknown format."""
+    if name not in FORMATS:
+        raise ValueError(f"unknown keypoint format {name!r}; expected one of {', '.join(FORMATS)}")
+    path = ASSETS / "keypoints" / f"{name}.json"
+    data = json.loads(path.read_text())
+    kps = data["keypoints"]
+    flip = list(range(len(kps)))
+    for a, b in data["flip"]:
+        flip[a], flip[b] = b, a
+    return KeypointFormat(
+        name=data["name"],
+        names=tuple(k["name"] for k in kps),
+        joints=tuple(JOINT_NAMES.index(k["joint"]) for k in kps),
+        offsets=tuple(tuple(float(v) for v in k["offset"]) for k in kps),
+        slots=tuple(-1 if k["slot"] is None else int(k["slot"]) for k in kps),
+        flip=tuple(flip),
+    )
+
+
+CANONICAL = load_format("body25")
+NUM_CANONICAL = CANONICAL.num_keypoints
+
+
+def marker_positions(joint_pos: Tensor, glob_rot: Tensor, fmt: KeypointFormat,
+                     scale: Tensor | None = None) -> Tensor:
+    """3D keypoints from a posed skeleton.
+
+    joint_pos: (..., 22, 3); glob_rot: (..., 22, 3, 3) global joint rotations (from FK);
+    scale: optional (...,) multiplier of the offsets (overall body size). Returns (..., K, 3).
+    """
+    idx = list(fmt.joints)
+    off = fmt.offsets_tensor(joint_pos.dtype, joint_pos.device)               # (K, 3)
+    if scale is not None:
+        off = off * scale[..., None, None]                                     # (..., K, 3)
+    return joint_pos[..., idx, :] + (glob_rot[..., idx, :, :] @ off[..., None])[..., 0]
+
+
+def to_canonical(kp: Tensor, fmt: KeypointFormat) -> Tensor:
+    """(..., K, C) keypoints in ``fmt`` order -> (..., 25, C) in canonical slots; zeros (so
+    confidence 0) in the slots the format lacks."""
+    K, C = kp.shape[-2:]
+    if K != fmt.num_keypoints:
+        raise ValueError(f"to_canonical: format {fmt.name} has {fmt.num_keypoints} keypoints, got {K}")
+    src = [i for i, s in enumerate(fmt.slots) if s >= 0]
+    dst = [fmt.slots[i] for i in src]
+    out = kp.new_zeros(*kp.shape[:-2], NUM_CANONICAL, C)
+    out[..., dst, :] = kp[..., src, :]
+    return out
+
+
+def canonical_mask(fmt: KeypointFormat) -> Tensor:
+    """(25,) bool: the canonical slots ``fmt`` provides."""
+    mask = torch.zeros(NUM_CANONICAL, dtype=torch.bool)
+    mask[[s for s in fmt.slots if s >= 0]] = True
+    return mask
