@@ -1,0 +1,380 @@
+"""Readers and writers for 2D keypoint inputs.
+
+Supported inputs (see DESIGN.md, INPUT): a folder of OpenPose ``*_keypoints.json`` frame files
+(BODY_25 or COCO-18, told apart by length; optional ``camera.json``), a COCO-17 result ``.json``
+(a list of detections or ``{"annotations": [...]}``), or a ``.npz`` with ``keypoints`` (T, K, 3) or
+(P, T, K, 3) in pixels and ``format``. Everything becomes a ``Keypoints``: (P, T, K, 3) x, y,
+confidence in pixels, one track per person, confidence 0 (and x = y = 0) where a keypoint is missing.
+Every malformed input raises ``KeypointError`` with one line naming the file and the problem.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .keypoint_formats import FORMATS, load_format, to_canonical
+
+MIN_CONFIDENCE = 0.05          # below this a keypoint counts as missing
+OPENPOSE_LENGTHS = {75: "body25", 54: "coco18"}
+COCO_LENGTH = 51
+
+
+class KeypointError(ValueError):
+    """Bad keypoint input. ``str(err)`` is one line: ``FILE: problem``."""
+
+    def __init__(self, path: str | Path, problem: str):
+        super().__init__(f"{path}: {' '.join(str(problem).split())}")
+
+
+@dataclass
+class Keypoints:
+    """data: (P, T, K, 3) float32 x, y, confidence in pixels (confidence 0 = missing, x = y = 0 there)."""
+    data: Tensor
+    format: str
+    fps: float | None = None
+    width: int | None = None
+    height: int | None = None
+    source: str = ""
+
+    @property
+    def persons(self) -> int:
+        return self.data.shape[0]
+
+    @property
+    def frames(self) -> int:
+        return self.data.shape[1]
+
+    def canonical(self) -> Tensor:
+        """(P, T, 25, 3) in canonical BODY_25 slots, confidence 0 in slots the format lacks."""
+        return to_canonical(self.data, load_format(self.format))
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    max_gap: int = 15            # frames a person may vanish and still continue its track
+    max_cost: float = 1.0        # match threshold: keypoint distance in units of the person's bbox size
+    min_visible: int = 3         # fewer visible keypoints: not a person (detector noise)
+    min_frames: int = 5          # shorter tracks are dropped (unless the clip is shorter)
+
+
+@dataclass
+class _Raw:
+    """What a reader found: per frame an (n_t, K, 3) array of detections, optional ids per detection."""
+    frames: list[np.ndarray]
+    format: str
+    ids: list[list[int]] | None = None
+    fps: float | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+# ----------------------------------------------------------------------------------------------
+# validation helpers
+
+def _as_people(values, K: int, where: str | Path) -> np.ndarray:
+    """Flat x, y, c numbers for n people -> (n, K, 3) float64, confidence clamped, low confidence zeroed."""
+    try:
+        a = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise KeypointError(where, "keypoint values are not numbers") from None
+    a = a.reshape(-1, K, 3)
+    if not np.isfinite(a).all():
+        raise KeypointError(where, "keypoints contain NaN or inf values")
+    a[..., 2] = a[..., 2].clip(0.0, 1.0)
+    a[a[..., 2] < MIN_CONFIDENCE] = 0.0
+    return a
+
+
+def _load_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise KeypointError(path, f"invalid JSON ({e})") from None
+
+
+def natural_key(s: str) -> list:
+    """Sort key treating digit runs as numbers: frame2 < frame10."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+
+
+def read_camera_json(folder: str | Path) -> dict | None:
+    """``FOLDER/camera.json`` -> {"width", "height", "focal" (or None), ...} or None if absent."""
+    path = Path(folder) / "camera.json"
+    if not path.is_file():
+        return None
+    cam = _load_json(path)
+    if not isinstance(cam, dict):
+        raise KeypointError(path, "expected a JSON object with width and height")
+    for key in ("width", "height"):
+        v = cam.get(key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0 or v != int(v):
+            raise KeypointError(path, f"{key} must be a positive integer, got {v!r}")
+        cam[key] = int(v)
+    for key in ("focal", "fps"):
+        v = cam.get(key)
+        if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or not v > 0):
+            raise KeypointError(path, f"{key} must be a positive number, got {v!r}")
+    cam.setdefault("focal", None)
+    return cam
+
+
+# ----------------------------------------------------------------------------------------------
+# readers
+
+def _read_openpose_folder(folder: Path) -> _Raw:
+    files = sorted(folder.glob("*_keypoints.json"), key=lambda p: natural_key(p.name))
+    if not files:
+        raise KeypointError(folder, "no OpenPose *_keypoints.json files in the folder")
+    flats, fmt = [], None
+    for f in files:
+        doc = _load_json(f)
+        people = doc.get("people") if isinstance(doc, dict) else None
+        if not isinstance(people, list):
+            raise KeypointError(f, "no 'people' list (not an OpenPose keypoint file)")
+        flat = [p.get("pose_keypoints_2d") if isinstance(p, dict) else None for p in people]
+        flat = [v for v in flat if v != []]  # OpenPose writes [] when the body model was off
+        for v in flat:
+            n = len(v) if isinstance(v, list) else None
+            if n not in OPENPOSE_LENGTHS:
+                raise KeypointError(f, f"pose_keypoints_2d has {n} numbers; expected 75 (BODY_25) or 54 (COCO-18)")
+            if fmt is not None and OPENPOSE_LENGTHS[n] != fmt:
+                raise KeypointError(f, f"pose_keypoints_2d has {n} numbers but earlier frames are {fmt}")
+            fmt = OPENPOSE_LENGTHS[n]
+        flats.append(flat)
+    fmt = fmt or "body25"
+    K = load_format(fmt).num_keypoints
+    frames = [_as_people(flat, K, f) for flat, f in zip(flats, files)]
+    cam = read_camera_json(folder) or {}
+    return _Raw(frames, fmt, fps=cam.get("fps"), width=cam.get("width"), height=cam.get("height"))
+
+
+def _coco_detections(doc, path: Path) -> tuple[list, list | None]:
+    """A COCO result document -> (detections, image ids listed in "images" or None)."""
+    if isinstance(doc, dict) and isinstance(doc.get("annotations"), list):
+        images = doc.get("images")
+        ids = [im["id"] for im in images if isinstance(im, dict) and "id" in im] if isinstance(images, list) else None
+        return doc["annotations"], ids or None
+    if isinstance(doc, list):
+        return doc, None
+    raise KeypointError(path, "expected a list of COCO detections or an object with 'annotations'")
+
+
+def _read_coco_json(path: Path) -> _Raw:
+    dets, image_ids = _coco_detections(_load_json(path), path)
+    for i, d in enumerate(dets):
+        if not isinstance(d, dict) or "image_id" not in d or not isinstance(d.get("keypoints"), list):
+            raise KeypointError(path, f"detection {i} lacks image_id or a keypoints list")
+        if len(d["keypoints"]) != COCO_LENGTH:
+            raise KeypointError(path, f"detection {i} has {len(d['keypoints'])} keypoint numbers; expected 51 (COCO-17)")
+    ids = image_ids or [d["image_id"] for d in dets]
+    if ids and all(isinstance(i, int) for i in ids):
+        order = list(range(min(ids), max(ids) + 1))  # integer ids: missing ids are frames without detection
+    else:
+        order = sorted(set(map(str, ids)), key=natural_key)
+        dets = [{**d, "image_id": str(d["image_id"])} for d in dets]
+    where = {k: t for t, k in enumerate(order)}
+    per_frame: list[list] = [[] for _ in order]
+    for d in dets:
+        if d["image_id"] not in where:
+            raise KeypointError(path, f"detection for image_id {d['image_id']!r} not listed in 'images'")
+        per_frame[where[d["image_id"]]].append(d)
+    tracked = bool(dets) and all(isinstance(d.get("track_id"), int) for d in dets)
+    frames = [_as_people([d["keypoints"] for d in ds], 17, path) for ds in per_frame]
+    return _Raw(frames, "coco17", ids=[[d["track_id"] for d in ds] for ds in per_frame] if tracked else None)
+
+
+def _npz_scalar(z, key: str, path: Path, cast):
+    if key not in z.files:
+        return None
+    try:
+        v = cast(np.asarray(z[key]).reshape(-1)[0])
+    except (ValueError, TypeError, IndexError):
+        raise KeypointError(path, f"'{key}' is not a single number") from None
+    if not v > 0 or (isinstance(v, float) and not math.isfinite(v)):
+        raise KeypointError(path, f"'{key}' must be positive, got {v}")
+    return v
+
+
+def _read_npz(path: Path) -> _Raw:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, ValueError, OSError) as e:
+        raise KeypointError(path, f"not a readable .npz ({e})") from None
+    with z:
+        for key in ("keypoints", "format"):
+            if key not in z.files:
+                raise KeypointError(path, f"missing array '{key}' (has: {', '.join(z.files) or 'none'})")
+        fmt = str(np.asarray(z["format"]).reshape(-1)[0]) if z["format"].size else ""
+        if fmt not in FORMATS:
+            raise KeypointError(path, f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
+        kp, K = z["keypoints"], load_format(fmt).num_keypoints
+        if kp.ndim not in (3, 4) or kp.shape[-2:] != (K, 3) or kp.dtype.kind not in "fiu":
+            raise KeypointError(path, f"keypoints must be numbers of shape (T, {K}, 3) or (P, T, {K}, 3) "
+                                      f"for {fmt}, got {kp.dtype} {tuple(kp.shape)}")
+        kp = _as_people(kp.reshape(-1, K, 3), K, path).reshape(kp.shape if kp.ndim == 4 else (1, *kp.shape))
+        fps, w, h = (_npz_scalar(z, "fps", path, float), _npz_scalar(z, "width", path, int),
+                     _npz_scalar(z, "height", path, int))
+    frames = [kp[:, t] for t in range(kp.shape[1])]
+    ids = [list(range(kp.shape[0])) for _ in frames]
+    return _Raw(frames, fmt, ids=ids, fps=fps, width=w, height=h)
+
+
+# ----------------------------------------------------------------------------------------------
+# tracking
+
+def _visible(a: np.ndarray) -> np.ndarray:
+    return a[..., 2] > 0
+
+
+def _bbox_size(a: np.ndarray, vis: np.ndarray) -> float:
+    """Diagonal of the visible keypoints' box. (K, 3), (K,) -> float."""
+    p = a[vis, :2]
+    return float(np.linalg.norm(p.max(0) - p.min(0))) if len(p) > 1 else 0.0
+
+
+def _match_cost(pred: np.ndarray, pvis: np.ndarray, det: np.ndarray, size: float) -> float:
+    """Mean distance of the keypoints visible in both (else of the visible means), in bbox sizes."""
+    dvis = _visible(det)
+    both = pvis & dvis
+    if both.sum() >= 2:
+        d = np.linalg.norm(pred[both, :2] - det[both, :2], axis=-1).mean()
+    else:
+        d = np.linalg.norm(pred[pvis, :2].mean(0) - det[dvis, :2].mean(0))
+    return float(d / max(size, _bbox_size(det, dvis), 1e-6))
+
+
+def track_people(frames: list[np.ndarray], cfg: TrackConfig = TrackConfig()) -> list[dict[int, np.ndarray]]:
+    """Greedy frame-to-frame tracking. frames: per frame (n_t, K, 3) detections.
+
+    Each track predicts its keypoints with a constant velocity of its mean position (so two people
+    crossing keep their identities) and is matched to the cheapest detection under ``max_cost``;
+    unmatched detections start tracks; tracks unseen for more than ``max_gap`` frames end.
+    Returns tracks as {frame: (K, 3)}, in order of first appearance."""
+    tracks: list[dict] = []  # each: last (K,3), vel (2,), t, size, seen {t: kp}
+    for t, dets in enumerate(frames):
+        dets = [d for d in dets if _visible(d).sum() >= cfg.min_visible]
+        live = [k for k, tr in enumerate(tracks) if t - tr["t"] <= cfg.max_gap + 1]
+        pairs = []
+        for k in live:
+            tr = tracks[k]
+            pred = tr["last"].copy()
+            pred[:, :2] += tr["vel"] * (t - tr["t"])
+            pairs += [(_match_cost(pred, _visible(tr["last"]), d, tr["size"]), k, i) for i, d in enumerate(dets)]
+        used_t, used_d = set(), set()
+        for cost, k, i in sorted(pairs):
+            if cost > cfg.max_cost or k in used_t or i in used_d:
+                continue
+            used_t.add(k), used_d.add(i)
+            _update_track(tracks[k], dets[i], t)
+        for i, d in enumerate(dets):
+            if i not in used_d:
+                tracks.append({"last": d, "vel": np.zeros(2), "t": t,
+                               "size": _bbox_size(d, _visible(d)), "seen": {t: d}})
+    return [tr["seen"] for tr in tracks]
+
+
+def _update_track(tr: dict, det: np.ndarray, t: int) -> None:
+    vis, lvis = _visible(det), _visible(tr["last"])
+    both = vis & lvis
+    if both.any():  # velocity from the keypoints seen in both, smoothed against jitter
+        v = (det[both, :2] - tr["last"][both, :2]).mean(0) / (t - tr["t"])
+        tr["vel"] = 0.5 * tr["vel"] + 0.5 * v
+    size = _bbox_size(det, vis)
+    tr["size"] = max(size, 0.5 * tr["size"])  # a partly hidden person keeps most of its size
+    tr["last"], tr["t"], tr["seen"][t] = det, t, det
+
+
+def _tracks_from_ids(frames: list[np.ndarray], ids: list[list[int]]) -> list[dict[int, np.ndarray]]:
+    """Group detections by given track ids, in order of first appearance."""
+    tracks: dict[int, dict] = {}
+    for t, (dets, frame_ids) in enumerate(zip(frames, ids)):
+        for d, i in zip(dets, frame_ids):
+            if _visible(d).any():
+                tracks.setdefault(i, {})[t] = d
+    return list(tracks.values())
+
+
+def _stack_tracks(tracks: list[dict[int, np.ndarray]], T: int, K: int, cfg: TrackConfig) -> np.ndarray:
+    """Drop short tracks (keeping at least the longest) and stack to (P, T, K, 3)."""
+    min_frames = min(cfg.min_frames, T)
+    keep = [tr for tr in tracks if len(tr) >= min_frames] or sorted(tracks, key=len)[-1:]
+    out = np.zeros((len(keep), T, K, 3))
+    for p, tr in enumerate(keep):
+        for t, kp in tr.items():
+            out[p, t] = kp
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# entry points
+
+def _normalised(frames: list[np.ndarray]) -> bool:
+    """All visible coordinates within [0, 1]: normalised image coordinates, not pixels."""
+    vis = [f[_visible(f)][:, :2] for f in frames if len(f)]
+    vis = np.concatenate(vis) if vis else np.zeros((0, 2))
+    return len(vis) > 0 and bool((np.abs(vis) <= 1.0).all())
+
+
+def read_keypoints(path: str | Path, fps: float | None = None, image_size: tuple[int, int] | None = None,
+                   track: TrackConfig = TrackConfig()) -> Keypoints:
+    """Read any supported input (see module doc) into per-person tracks.
+
+    fps overrides what the input says; image_size (width, height) overrides camera.json / the file
+    and is needed to turn normalised coordinates into pixels. Raises KeypointError."""
+    path = Path(path)
+    if path.is_dir():
+        raw = _read_openpose_folder(path)
+    elif not path.exists():
+        raise KeypointError(path, "no such file or folder")
+    elif path.suffix.lower() == ".json":
+        raw = _read_coco_json(path)
+    elif path.suffix.lower() == ".npz":
+        raw = _read_npz(path)
+    else:
+        raise KeypointError(path, "unsupported input; expected an OpenPose folder, a COCO .json or a .npz")
+    width, height = image_size if image_size is not None else (raw.width, raw.height)
+    if _normalised(raw.frames):
+        if width is None or height is None:
+            raise KeypointError(path, "coordinates are normalised to [0, 1] but the image size is unknown "
+                                      "(add camera.json with width and height, or pass the image size)")
+        for f in raw.frames:
+            f[..., 0] *= width * _visible(f)
+            f[..., 1] *= height * _visible(f)
+    K = load_format(raw.format).num_keypoints
+    tracks = _tracks_from_ids(raw.frames, raw.ids) if raw.ids is not None else track_people(raw.frames, track)
+    if not tracks:
+        raise KeypointError(path, "no person detected in any frame")
+    data = torch.from_numpy(_stack_tracks(tracks, len(raw.frames), K, track)).float()
+    return Keypoints(data, raw.format, fps if fps is not None else raw.fps,
+                     None if width is None else int(width), None if height is None else int(height), str(path))
+
+
+def write_openpose_folder(folder: str | Path, kp: Keypoints, camera: dict | None = None) -> None:
+    """Write ``{t:06d}_keypoints.json`` per frame in OpenPose's layout (BODY_25 or COCO-18), plus
+    ``camera.json`` (``camera``, else width/height/fps from ``kp`` when known). Persons with no
+    visible keypoint in a frame are left out of that frame."""
+    if kp.format not in ("body25", "coco18"):
+        raise ValueError(f"OpenPose folders hold body25 or coco18 keypoints, not {kp.format}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = kp.data.detach().cpu().double().numpy()
+    for t in range(kp.frames):
+        people = [{"person_id": [-1],
+                   "pose_keypoints_2d": [round(float(v), 3) for v in data[p, t].reshape(-1)],
+                   "face_keypoints_2d": [], "hand_left_keypoints_2d": [], "hand_right_keypoints_2d": [],
+                   "pose_keypoints_3d": [], "face_keypoints_3d": [], "hand_left_keypoints_3d": [],
+                   "hand_right_keypoints_3d": []}
+                  for p in range(kp.persons) if _visible(data[p, t]).any()]
+        (folder / f"{t:06d}_keypoints.json").write_text(json.dumps({"version": 1.3, "people": people}))
+    if camera is None and kp.width is not None and kp.height is not None:
+        camera = {"width": kp.width, "height": kp.height, **({"fps": kp.fps} if kp.fps else {})}
+    if camera is not None:
+        (folder / "camera.json").write_text(json.dumps(camera) + "\n")
