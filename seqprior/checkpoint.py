@@ -1,0 +1,54 @@
+"""Self-describing checkpoints: weights + config dict + schema version, loaded with weights_only=True."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+SCHEMA_VERSION = 1
+KIND = "seqprior-prior"
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def save_checkpoint(path: str | Path, payload: dict) -> None:
+    """Atomic write (temp file then rename) of a dict of tensors / plain values."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save({"schema_version": SCHEMA_VERSION, "kind": KIND, **payload}, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
+    """Load and check the schema. Raises CheckpointError with the file name on any problem."""
+    try:
+        ck = torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: checkpoint not found") from None
+    except Exception as e:  # noqa: BLE001 - a corrupt file gives many exception types
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if not isinstance(ck, dict) or ck.get("kind") != KIND:
+        raise CheckpointError(f"{path}: not a seqprior checkpoint")
+    if ck.get("schema_version") != SCHEMA_VERSION:
+        raise CheckpointError(f"{path}: schema version {ck.get('schema_version')} (this seqprior reads {SCHEMA_VERSION})")
+    return ck
+
+
+def export_weights(src: str | Path, dst: str | Path, half: bool = True) -> int:
+    """A small inference checkpoint from a training one: EMA weights (fp16 if ``half``), config, stats,
+    step and validation history; no optimiser. Returns the file size in bytes."""
+    ck = load_checkpoint(src)
+    ema = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ck["ema"].items()}
+    keep = {k: ck[k] for k in ("config", "stats", "step", "history") if k in ck}
+    save_checkpoint(dst, {**keep, "ema": ema})
+    return Path(dst).stat().st_size

@@ -1,0 +1,125 @@
+"""Configs and the preset registry. One frozen dataclass per component; a preset bundles them.
+
+Config files are JSON: ``{"preset": "small", "model": {...}, "train": {...}, ...}`` where every section
+is optional and overrides the named preset field by field (unknown keys are an error, not ignored).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from .diffusion import DiffusionConfig
+from .losses import LossWeights
+from .model import ModelConfig
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 20000
+    lr: float = 4e-4
+    min_lr_ratio: float = 0.05        # cosine decay to lr * min_lr_ratio
+    warmup: int = 300
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    p_drop_2d: float = 0.15           # classifier-free: train unconditional too
+    p_known: float = 0.3              # known-3D inpainting condition present
+    val_every: int = 1000
+    val_windows: int = 64
+    ckpt_every: int = 200
+    seed: int = 0
+    stats_windows: int = 1024         # windows used for the feature normalisation statistics
+    loss: LossWeights = field(default_factory=LossWeights)
+
+
+def _data_config_type():
+    from .data import DataConfig  # the data pipeline pulls in the generators: import late
+    return DataConfig
+
+
+@dataclass(frozen=True)
+class Preset:
+    model: ModelConfig
+    diffusion: DiffusionConfig
+    train: TrainConfig
+    data: typing.Any  # seqprior.data.DataConfig
+
+    def to_dict(self) -> dict:
+        return {"model": asdict(self.model), "diffusion": asdict(self.diffusion),
+                "train": asdict(self.train), "data": asdict(self.data)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Preset":
+        return cls(model=from_dict(ModelConfig, d["model"]), diffusion=from_dict(DiffusionConfig, d["diffusion"]),
+                   train=from_dict(TrainConfig, d["train"]), data=from_dict(_data_config_type(), d["data"]))
+
+
+def from_dict(cls, d: dict):
+    """Build a (nested) frozen dataclass from a plain dict; unknown keys raise ValueError."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown config keys {sorted(unknown)}")
+    kwargs = {}
+    for k, v in d.items():
+        tp = hints[k]
+        if dataclasses.is_dataclass(tp) and isinstance(v, dict):
+            v = from_dict(tp, v)
+        elif isinstance(v, list):
+            v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        kwargs[k] = v
+    return cls(**kwargs)
+
+
+def _override(obj, d: dict):
+    cur = asdict(obj)
+    for k, v in d.items():
+        if k not in cur:
+            raise ValueError(f"{type(obj).__name__}: unknown config key {k!r}")
+        cur[k] = {**cur[k], **v} if isinstance(cur[k], dict) and isinstance(v, dict) else v
+    return from_dict(type(obj), cur)
+
+
+def _presets() -> dict[str, Preset]:
+    DataConfig = _data_config_type()
+    tiny = Preset(ModelConfig(frames=16, patch=2, width=32, depth=2, heads=2),
+                  DiffusionConfig(sample_steps=4),
+                  TrainConfig(steps=30, warmup=5, val_every=15, val_windows=4, ckpt_every=10, stats_windows=32),
+                  DataConfig(frames=16, batch_size=8))
+    small = Preset(ModelConfig(), DiffusionConfig(), TrainConfig(), DataConfig(frames=64, batch_size=32))
+    base = Preset(ModelConfig(width=384, depth=8, heads=6), DiffusionConfig(),
+                  TrainConfig(steps=200000, lr=2e-4, ckpt_every=1000, val_every=5000, stats_windows=4096),
+                  DataConfig(frames=64, batch_size=128))
+    return {"tiny": tiny, "small": small, "base": base}
+
+
+PRESET_NAMES = ("tiny", "small", "base")
+
+
+def get_preset(name: str) -> Preset:
+    presets = _presets()
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; choose from {', '.join(PRESET_NAMES)}")
+    return presets[name]
+
+
+def load_config(path: str | Path) -> Preset:
+    """A JSON config file: an optional base ``preset`` plus per-section overrides."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: cannot read config ({e})") from None
+    base = get_preset(d.pop("preset", "small"))
+    unknown = set(d) - {"model", "diffusion", "train", "data"}
+    if unknown:
+        raise ValueError(f"{path}: unknown config sections {sorted(unknown)}")
+    return Preset(**{k: _override(getattr(base, k), d.get(k, {})) for k in ("model", "diffusion", "train", "data")})
+
+
+def with_overrides(p: Preset, **sections: dict) -> Preset:
+    """Explicit field overrides, e.g. ``with_overrides(p, train={"steps": 10})``."""
+    return replace(p, **{k: _override(getattr(p, k), v) for k, v in sections.items() if v})

@@ -1,0 +1,121 @@
+"""The user-facing prior: load a checkpoint, sample, inpaint, reconstruct from 2D keypoints."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .camera import Camera
+from .checkpoint import load_checkpoint
+from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainting
+from .masks import known_to_feature_mask
+from .model import Denoiser, ModelConfig
+from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion
+from .skeleton import ASSETS
+from .windows import blend_windows, split_windows, window_starts
+
+DEFAULT_CHECKPOINT = ASSETS / "prior.pt"
+VIRTUAL_CAMERA_HEIGHT = 1.3    # m: where inpainting places its virtual camera over a world-frame motion
+VIRTUAL_CAMERA_DISTANCE = 4.5  # m
+
+
+class Prior:
+    """A trained denoiser with its feature statistics and configs."""
+
+    def __init__(self, model: Denoiser, stats: FeatureStats, diffusion: DiffusionConfig, device="cpu"):
+        self.model = model.eval().requires_grad_(False)
+        self.stats = FeatureStats(stats.mean.to(device), stats.std.to(device))
+        self.diffusion = diffusion
+        self.device = torch.device(device)
+
+    @property
+    def window(self) -> int:
+        return self.model.cfg.frames
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, device: str = "cpu") -> "Prior":
+        """Load a checkpoint (the shipped ``assets/prior.pt`` by default); EMA weights when present."""
+        from .config import from_dict
+        ck = load_checkpoint(path or DEFAULT_CHECKPOINT, map_location=device)
+        model = Denoiser(from_dict(ModelConfig, ck["config"]["model"]))
+        weights = ck.get("ema") or ck["model"]
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
+        stats = FeatureStats(ck["stats"]["mean"].float(), ck["stats"]["std"].float())
+        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device)
+
+    # -- core: denoise a batch of windows -------------------------------------------------------------
+    def denoise_windows(self, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor, steps: int,
+                        generator: torch.Generator, guidance=None) -> Tensor:
+        """All windows in parallel. rays (N, W, 25, 3), vis (N, W, 25), known (N, W, D) world features,
+        known_mask (N, W, D) bool; guidance: optional wrapper ``denoiser -> denoiser`` working on
+        normalised features. Returns denormalised features (N, W, D)."""
+        N, W = vis.shape[:2]
+        kn = self.stats.normalize(known.to(self.device))
+        km = known_mask.to(self.device)
+        den = with_inpainting(self.model, kn, km)
+        if guidance is not None:
+            den = guidance(den)
+        x = torch.randn(N, W, FEATURE_DIM, generator=generator).to(self.device)
+        cond = dict(rays=rays.to(self.device), vis=vis.to(self.device), known=kn, known_mask=km.float())
+        with torch.no_grad():
+            x0 = ddim_sample(den, x, sample_times(steps, self.diffusion).to(self.device), cond=cond,
+                             cfg=self.diffusion)
+        return self.stats.denormalize(x0)
+
+    def _sequential(self, known: Tensor, mask: Tensor, steps: int, generator: torch.Generator,
+                    overlap: int = 8) -> Tensor:
+        """Long motion without 2D: windows one after another, each conditioned on the end of the last.
+        known, mask: (B, T, D). Returns (B, T, D) features."""
+        B, T, D = known.shape
+        W = self.window
+        starts = window_starts(T, W, W - overlap)
+        out, done = known.clone(), torch.zeros(B, T, D, dtype=torch.bool)
+        for s in starts:
+            sl = slice(s, min(s + W, T))
+            kn = split_windows(torch.where(done, out, known)[:, sl], [0], W)
+            km = split_windows((mask | done)[:, sl], [0], W)
+            none = torch.zeros(B, W, 25)
+            y = self.denoise_windows(torch.zeros(B, W, 25, 3), none, kn, km, steps, generator).cpu()
+            out[:, sl] = y[:, : sl.stop - s]
+            done[:, sl] = True
+        return out
+
+    # -- the API --------------------------------------------------------------------------------------
+    def sample(self, frames: int = 120, n: int = 1, seed: int = 0, steps: int | None = None, fps: float = 30.0) -> Motion:
+        """n unconditional motions of ``frames`` frames, world frame with the ground at y = 0."""
+        from .ground import estimate_ground, to_world
+        g = torch.Generator().manual_seed(seed)
+        zeros = torch.zeros(n, frames, FEATURE_DIM)
+        x = self._sequential(zeros, zeros.bool(), steps or self.diffusion.sample_steps, g)
+        motion = Motion.from_features(x, fps=fps)
+        return to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))
+
+    def inpaint(self, motion: Motion, known: Tensor, seed: int = 0, steps: int | None = None) -> Motion:
+        """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
+        known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly."""
+        T = motion.frames
+        mask = known_to_feature_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)
+        x = motion.features().detach().cpu().float()
+        shift = self._virtual_camera_shift(x, mask)
+        x = x.clone()
+        x[..., ROOT_POS] -= shift
+        y = self._sequential(x, mask, steps or self.diffusion.sample_steps, torch.Generator().manual_seed(seed))
+        y = torch.where(mask, x, y)
+        y[..., ROOT_POS] += shift
+        return Motion.from_features(y, motion.scales.cpu(), motion.fps)
+
+    @staticmethod
+    def _virtual_camera_shift(x: Tensor, mask: Tensor) -> Tensor:
+        """World -> a gravity-view frame of a virtual camera in front of the motion. (B, T, D) -> (B, 1, 3)."""
+        root = x[..., ROOT_POS]
+        m = mask[..., :1].float()
+        centre = (root * m).sum(1) / m.sum(1).clamp(min=1)                       # (B, 3)
+        shift = torch.stack([centre[:, 0], torch.full_like(centre[:, 0], VIRTUAL_CAMERA_HEIGHT),
+                             centre[:, 2] - VIRTUAL_CAMERA_DISTANCE], -1)
+        return shift[:, None]
+
+    def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int = 0, **kw) -> Motion:
+        """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
+        from .reconstruct import reconstruct
+        return reconstruct(self, keypoints, camera, steps=steps or self.diffusion.sample_steps, seed=seed, **kw)

@@ -1,0 +1,82 @@
+"""Reconstruction: 2D keypoint tracks -> 3D world motion by conditional masked inpainting.
+
+keypoints -> canonical gravity-view rays with visibility -> overlapping windows of every track, all in
+one batch -> few-step DDIM with reprojection guidance on the x0 estimate -> blend overlaps ->
+(optional) a short robust refinement of the blended motion against the 2D (bone scales estimated
+here) anchored to the prior's output -> ground from foot contacts -> world frame, ground at y = 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .camera import Camera
+from .ground import estimate_ground, motion_contacts, to_world
+from .keypoint_formats import CANONICAL
+from .losses import fk_features, marker_directions
+from .motion import CONTACTS, FEATURE_DIM, Motion
+from .observations import CameraBatch, keypoints_to_rays
+from .windows import blend_windows, split_windows, window_starts
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    overlap: float = 0.25            # fraction of a window shared with the next
+    guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
+    guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
+    guidance_t_max: float = 0.8      # guide only below this diffusion time
+    refine_iters: int = 60           # refinement steps after blending (0 = prior output only)
+    refine_anchor: float = 1.0       # weight keeping the refinement close to the prior's motion
+
+
+def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
+    """(P, T, 25, 3) canonical pixels + confidence -> rays (P, T, 25, 3), vis (P, T, 25)."""
+    P = kp_canon.shape[0]
+    cams = CameraBatch.from_cameras([camera] * P)
+    return keypoints_to_rays(kp_canon, cams)
+
+
+def robust_ray_loss(x: Tensor, rays: Tensor, vis: Tensor, scales: Tensor, sigma: float) -> Tensor:
+    """Confidence-weighted Geman-McClure error between predicted marker directions and observed rays.
+    x (B, T, D) denormalised features, rays (B, T, 25, 3), vis (B, T, 25), scales (B, 4) -> scalar (sum)."""
+    pos, glob, _ = fk_features(x, scales)
+    e2 = (marker_directions(pos, glob) - rays).square().sum(-1)                   # (B, T, 25)
+    return (vis * e2 / (e2 + sigma ** 2)).sum()
+
+
+def _guidance(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
+    from .diffusion import with_x0_guidance
+    scales = torch.ones(rays.shape[0], 4, device=rays.device)
+    loss = lambda xn: robust_ray_loss(prior.stats.denormalize(xn), rays, vis, scales, cfg.guidance_sigma)  # noqa: E731
+    return lambda den: with_x0_guidance(den, loss, cfg.guidance_scale, t_max=cfg.guidance_t_max)
+
+
+def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: ReconstructConfig) -> Tensor:
+    """Windows of every track in one batch, denoised and blended. rays (P, T, 25, 3), vis (P, T, 25)
+    -> features (P, T, D) in the gravity-view frame."""
+    P, T = vis.shape[:2]
+    W = prior.window
+    starts = window_starts(T, W, max(1, round(W * (1 - cfg.overlap))))
+    r, v = split_windows(rays, starts, W), split_windows(vis, starts, W)              # (P*N, W, ...)
+    zeros = torch.zeros(r.shape[0], W, FEATURE_DIM)
+    guide = _guidance(prior, r.to(prior.device), v.to(prior.device), cfg) if cfg.guidance_scale > 0 else None
+    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, torch.Generator().manual_seed(seed), guide)
+    return blend_windows(y.cpu(), starts, T, W)
+
+
+def reconstruct(prior, keypoints, camera: Camera, steps: int = 20, seed: int = 0,
+                cfg: ReconstructConfig = ReconstructConfig()) -> Motion:
+    """Keypoints (P tracks) -> Motion batch of P in the world frame (ground y = 0), fps of the input."""
+    fps = float(keypoints.fps or 30.0)
+    canon = keypoints.canonical().float()
+    rays, vis = observation_rays(canon, camera)
+    x = prior_motion(prior, rays, vis, steps, seed, cfg)
+    motion = Motion.from_features(x, fps=fps)
+    if cfg.refine_iters > 0:
+        motion = refine(motion, keypoints, camera, cfg)
+    pos = motion.fk()[0]
+    ground = estimate_ground(pos, motion.contacts, motion.scales)
+    world = to_world(motion, ground)
+    return world
