@@ -1,0 +1,224 @@
+"""Pictures with numpy only: stick-figure rasters, contact sheets, keypoint overlays, PNG and GIF writers.
+
+Images are (H, W, 3) uint8; pixel (u, v) is column u, row v, pixel centres at integer coordinates.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from .motion import Motion
+from .skeleton import PARENTS, SKELETON
+
+BACKGROUND = (245, 245, 240)
+LEFT, RIGHT, CENTRE = (40, 110, 220), (220, 70, 40), (60, 60, 60)
+
+
+class RenderError(ValueError):
+    pass
+
+
+def _np(x) -> np.ndarray:
+    """Tensor or array-like -> float64 numpy."""
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+def side_colors(names=SKELETON.names) -> np.ndarray:
+    """(J, 3) uint8: left joints blue, right joints red, the rest grey (so left/right swaps show)."""
+    return np.array([LEFT if n.startswith("left") else RIGHT if n.startswith("right") else CENTRE for n in names],
+                    dtype=np.uint8)
+
+
+def draw_line(canvas: np.ndarray, p0, p1, color, thickness: float = 2.0) -> np.ndarray:
+    """Paint, in place, the pixels within thickness/2 of the segment p0-p1 ((2,) pixels). A zero-length
+    segment is a disc, so this is also the circle raster. Non-finite endpoints draw nothing."""
+    H, W, _ = canvas.shape
+    p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
+    if not (np.isfinite(p0).all() and np.isfinite(p1).all()):
+        return canvas
+    r = max(float(thickness), 1.0) / 2
+    lo = np.floor(np.minimum(p0, p1) - r).astype(int).clip(0, [W - 1, H - 1])
+    hi = np.ceil(np.maximum(p0, p1) + r).astype(int).clip(0, [W - 1, H - 1])
+    ys, xs = np.mgrid[lo[1]:hi[1] + 1, lo[0]:hi[0] + 1]
+    d = p1 - p0
+    t = ((xs - p0[0]) * d[0] + (ys - p0[1]) * d[1]) / max(d @ d, 1e-12)
+    t = t.clip(0, 1)
+    mask = (xs - p0[0] - t * d[0]) ** 2 + (ys - p0[1] - t * d[1]) ** 2 <= r * r
+    canvas[ys[mask], xs[mask]] = color
+    return canvas
+
+
+def draw_circle(canvas: np.ndarray, center, radius: float, color) -> np.ndarray:
+    return draw_line(canvas, center, center, color, 2 * radius)
+
+
+def draw_skeleton_2d(canvas: np.ndarray, pts, parents=PARENTS, color=CENTRE, thickness: float = 2.0) -> np.ndarray:
+    """Bones and joint dots, in place. pts (J, 2) pixels (NaN = missing); color (3,) or (J, 3) per joint
+    (bone j takes joint j's colour)."""
+    pts = _np(pts)
+    colors = np.broadcast_to(np.asarray(color, np.uint8), (len(pts), 3))
+    for j, p in enumerate(parents):
+        if p >= 0:
+            draw_line(canvas, pts[p], pts[j], colors[j], thickness)
+    for j in range(len(pts)):
+        draw_circle(canvas, pts[j], thickness, colors[j])
+    return canvas
+
+
+def tile(images: list[np.ndarray], cols: int, pad: int = 2, bg=(200, 200, 200)) -> np.ndarray:
+    """Grid of equal-size images, row-major, ``pad`` pixels apart."""
+    h, w, _ = images[0].shape
+    rows = -(-len(images) // cols)
+    out = np.full((rows * (h + pad) - pad, cols * (w + pad) - pad, 3), bg, np.uint8)
+    for i, img in enumerate(images):
+        r, c = divmod(i, cols)
+        out[r * (h + pad):r * (h + pad) + h, c * (w + pad):c * (w + pad) + w] = img
+    return out
+
+
+def _figure_cell(pos: np.ndarray, t: int, cell: int, view: str) -> np.ndarray:
+    """One frame of one motion, orthographic. pos (T, J, 3) world joints; the scale and the ground
+    (lowest joint of the clip minus the sole) are shared by all frames of the clip."""
+    h = -pos[..., 0] if view == "camera" else pos[..., 2]   # the camera's right is world -X
+    ground = pos[..., 1].min() - SKELETON.sole_height
+    ppm = 0.8 * cell / max(pos[..., 1].max() - ground, 0.5)  # pixels per metre
+    base = 0.92 * cell
+    uv = np.stack([cell / 2 + (h[t] - h[t, 0]) * ppm, base - (pos[t, :, 1] - ground) * ppm], -1)
+    img = np.full((cell, cell, 3), BACKGROUND, np.uint8)
+    draw_line(img, (0, base), (cell - 1, base), (150, 150, 150), 1)
+    return draw_skeleton_2d(img, uv, PARENTS, side_colors(), max(cell / 80, 1.5))
+
+
+def _keypoint_cell(kp: np.ndarray, image_size: tuple[int, int], cell: int) -> np.ndarray:
+    """2D observations of one frame: kp (K, 3) pixels + confidence, the image fitted into the cell."""
+    W, H = image_size
+    s = cell / max(W, H)
+    off = np.array([(cell - W * s) / 2, (cell - H * s) / 2])
+    img = np.full((cell, cell, 3), (40, 40, 40), np.uint8)
+    img[int(off[1]):int(off[1] + H * s), int(off[0]):int(off[0] + W * s)] = (70, 70, 70)   # the image area
+    for x, y, c in kp:
+        if c > 0:
+            draw_circle(img, np.array([x, y]) * s + off, max(cell / 100, 1.0), (80 + 175 * min(c, 1.0), 220, 80))
+    return img
+
+
+def contact_sheet(motions: Motion, n_frames: int = 6, kp2d=None, image_size: tuple[int, int] | None = None,
+                  cell: int = 160, view: str = "camera") -> np.ndarray:
+    """One row per motion, ``n_frames`` evenly spaced frames as stick figures (left blue, right red) over
+    the ground line. view "camera": the X-Y plane as the camera sees it; "side": Z-Y (seen from -X).
+    kp2d (B, T, K, 3) pixels adds the 2D observations of the same frames as a second panel on the right;
+    image_size (W, H) defaults to the keypoints' extent. Returns (H, W, 3) uint8."""
+    if view not in ("camera", "side"):
+        raise RenderError(f"contact_sheet: view must be 'camera' or 'side', got {view!r}")
+    pos = _np(motions.fk()[0])                                       # (B, T, J, 3)
+    B, T, _, _ = pos.shape
+    frames = np.linspace(0, T - 1, min(n_frames, T)).round().astype(int)
+    cells = []
+    if kp2d is not None:
+        kp2d = _np(kp2d)
+        image_size = image_size or tuple(np.ceil(np.nanmax(kp2d[..., :2], axis=(0, 1, 2)) * 1.02).astype(int))
+    for b in range(B):
+        cells += [_figure_cell(pos[b], t, cell, view) for t in frames]
+        if kp2d is not None:
+            cells += [_keypoint_cell(kp2d[b, t], image_size, cell) for t in frames]
+    return tile(cells, len(frames) * (1 if kp2d is None else 2))
+
+
+def render_overlay_frames(joints_uv, kp, width: int, height: int, parents=PARENTS,
+                          max_side: int = 480) -> list[np.ndarray]:
+    """Projected skeleton over the input keypoints, one image per frame, downscaled so the longer side is
+    at most ``max_side``. joints_uv (T, J, 2) pixels, kp (T, K, 3) pixels + confidence (0 = missing)."""
+    uv, kp = _np(joints_uv), _np(kp)
+    s = min(1.0, max_side / max(width, height))
+    size = (max(int(round(height * s)), 1), max(int(round(width * s)), 1), 3)
+    colors = side_colors() if uv.shape[1] == len(PARENTS) else CENTRE
+    frames = []
+    for t in range(len(uv)):
+        img = np.full(size, (30, 30, 30), np.uint8)
+        for x, y, c in kp[t]:
+            if c > 0:
+                draw_circle(img, (x * s, y * s), 3, (250, 210, 60))
+        frames.append(draw_skeleton_2d(img, uv[t] * s, parents, colors, 2))
+    return frames
+
+
+def write_png(path, img: np.ndarray) -> None:
+    """Minimal PNG writer: 8-bit RGB, no filtering, one zlib IDAT chunk."""
+    img = np.ascontiguousarray(img, np.uint8)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise RenderError(f"{path}: write_png needs an (H, W, 3) image, got {img.shape}")
+    H, W, _ = img.shape
+    raw = np.concatenate([np.zeros((H, 1), np.uint8), img.reshape(H, W * 3)], 1)   # filter byte 0 per row
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", W, H, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(raw.tobytes(), 6)) + chunk(b"IEND", b""))
+    Path(path).write_bytes(png)
+
+
+def _palette_332() -> np.ndarray:
+    """(256, 3) uint8 palette: 3 bits red, 3 green, 2 blue."""
+    i = np.arange(256)
+    return np.stack([(i >> 5) * 255 // 7, ((i >> 2) & 7) * 255 // 7, (i & 3) * 255 // 3], 1).astype(np.uint8)
+
+
+def _lzw_literals(index: np.ndarray) -> bytes:
+    """GIF LZW data that uses only literal codes: a clear code every 250 pixels keeps the decoder's table
+    from outgrowing 9-bit codes, so the stream needs no dictionary and packs in numpy (larger, not slower)."""
+    clear, end, run = 256, 257, 250
+    px = index.ravel().astype(np.int64)
+    n_runs = -(-len(px) // run)
+    codes = np.full(n_runs * (run + 1), -1, np.int64)
+    slots = codes.reshape(n_runs, run + 1)
+    slots[:, 0] = clear
+    slots[:, 1:].flat[:len(px)] = px
+    codes = np.concatenate([codes[codes >= 0], [end]])
+    bits = ((codes[:, None] >> np.arange(9)) & 1).astype(np.uint8).ravel()     # LSB first, 9 bits a code
+    data = np.packbits(bits, bitorder="little").tobytes()
+    blocks = b"".join(bytes([len(data[i:i + 255])]) + data[i:i + 255] for i in range(0, len(data), 255))
+    return bytes([8]) + blocks + b"\x00"                                      # min code size 8, terminator
+
+
+def write_gif(path, frames: list[np.ndarray], fps: float) -> None:
+    """Animated GIF89a (looping), colours quantised to a fixed 3-3-2 palette."""
+    H, W, _ = frames[0].shape
+    delay = max(int(round(100 / fps)), 2)                                     # hundredths of a second
+    out = [b"GIF89a", struct.pack("<HHBBB", W, H, 0xF7, 0, 0), _palette_332().tobytes(),
+           b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00"]                    # loop forever
+    for f in frames:
+        if f.shape != (H, W, 3):
+            raise RenderError(f"{path}: GIF frames must all be {H}x{W}x3, got {f.shape}")
+        f = f.astype(np.uint8)
+        index = (f[..., 0] >> 5).astype(np.uint8) << 5 | (f[..., 1] >> 5) << 2 | f[..., 2] >> 6
+        out += [b"\x21\xf9\x04\x00" + struct.pack("<H", delay) + b"\x00\x00",
+                b"\x2c" + struct.pack("<HHHHB", 0, 0, W, H, 0), _lzw_literals(index)]
+    Path(path).write_bytes(b"".join(out) + b"\x3b")
+
+
+def write_animation(path, frames: list[np.ndarray], fps: float = 30.0, n_sheet: int = 6) -> None:
+    """.png: a contact sheet of ``n_sheet`` evenly spaced frames; .gif: animated GIF (no dependency);
+    .mp4: needs imageio with its ffmpeg plugin."""
+    path = Path(path)
+    if not frames:
+        raise RenderError(f"{path}: no frames to write")
+    ext = path.suffix.lower()
+    if ext == ".png":
+        pick = np.linspace(0, len(frames) - 1, min(n_sheet, len(frames))).round().astype(int)
+        write_png(path, tile([frames[i] for i in pick], len(pick)))
+    elif ext == ".gif":
+        write_gif(path, frames, fps)
+    elif ext == ".mp4":
+        try:
+            import imageio.v2 as imageio
+            imageio.mimwrite(path, frames, fps=fps)
+        except ImportError as e:
+            raise RenderError(f"{path}: .mp4 needs imageio and ffmpeg (pip install imageio imageio-ffmpeg)") from e
+    else:
+        raise RenderError(f"{path}: unsupported animation format {ext!r} (use .png, .gif or .mp4)")

@@ -1,0 +1,241 @@
+"""USD export of motions (UsdSkel) and read-back, as the DESIGN.md USD contract says.
+
+Per person b: ``/World/Person_b`` (SkelRoot) with ``Skeleton`` (joint paths ``pelvis/left_hip/...``),
+``Animation`` (translations, rotations, scales at every time code) and ``Body``, a box-per-bone mesh
+rigidly skinned to the skeleton. Optional ``/World/Camera``. Stage: metres, Y up, time codes 0 .. T-1.
+
+Convention: our matrices act on column vectors (``v' = R @ v``); USD composes row vectors
+(``v' = v * M``), so a USD matrix is the transpose of ours, with the translation in the last row.
+``usd_matrix`` is the one place this conversion happens.
+"""
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+import torch
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+from .camera import Camera
+from .motion import Motion
+from .rotations import matrix_to_quaternion
+from .skeleton import PARENTS, SKELETON, rest_joints, scaled_offsets
+
+USD_EXTENSIONS = (".usda", ".usdc", ".usd")
+BONE_WIDTH = 0.06           # metres: box cross-section of the body mesh
+SENSOR_WIDTH_MM = 36.0      # full-frame horizontal aperture; focal length in mm follows from it
+
+
+class USDExportError(ValueError):
+    pass
+
+
+def usd_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Our column-vector rigid transform (R (..., 3, 3), t (..., 3)) -> USD row-vector 4x4 (..., 4, 4):
+    ``[[R^T, 0], [t, 1]]``, so that ``[v, 1] @ M = [R @ v + t, 1]``."""
+    M = np.zeros((*R.shape[:-2], 4, 4))
+    M[..., :3, :3] = np.swapaxes(R, -1, -2)
+    M[..., 3, :3] = t
+    M[..., 3, 3] = 1.0
+    return M
+
+
+def joint_paths(names=SKELETON.names, parents=PARENTS) -> list[str]:
+    """UsdSkel joint paths: each joint's ancestors' names joined by '/', e.g. 'pelvis/left_hip/left_knee'."""
+    paths: list[str] = []
+    for name, p in zip(names, parents):
+        paths.append(name if p < 0 else f"{paths[p]}/{name}")
+    return paths
+
+
+def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] | None = None,
+                stage: Usd.Stage | None = None) -> Usd.Stage:
+    """Author the whole scene on ``stage`` (a new in-memory stage by default) and return it."""
+    B, T = motion.batch, motion.frames
+    names = names or [f"Person_{b}" for b in range(B)]
+    if len(set(names)) != B or not all(Sdf.Path.IsValidIdentifier(n) for n in names) or "Camera" in names:
+        raise USDExportError(f"USD export: need {B} distinct valid prim names, got {names}")
+    if T < 1 or not motion.fps > 0:
+        raise USDExportError(f"USD export: need at least one frame and fps > 0, got T={T}, fps={motion.fps}")
+    stage = stage or Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetTimeCodesPerSecond(motion.fps)
+    stage.SetFramesPerSecond(motion.fps)
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(T - 1)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    m = motion.detach()
+    quat = matrix_to_quaternion(m.rot.double()).cpu().numpy()                  # (B, T, J, 4) wxyz
+    offsets = scaled_offsets(m.scales.double()).cpu().numpy()                  # (B, J, 3)
+    root = m.root_pos.double().cpu().numpy()                                   # (B, T, 3)
+    rest = rest_joints(m.scales.double()).cpu().numpy()                        # (B, J, 3) world rest joints
+    head = SKELETON.index("head")
+    group = SKELETON.joint_group[head]
+    for b, name in enumerate(names):
+        root_path = f"/World/{name}"
+        UsdSkel.Root.Define(stage, root_path)
+        skel = _define_skeleton(stage, f"{root_path}/Skeleton", rest[b], offsets[b])
+        _define_animation(stage, skel, f"{root_path}/Animation", root[b], quat[b], offsets[b])
+        head_len = SKELETON.head_top * float(m.scales[b, 0] * m.scales[b, group])
+        _define_body(stage, skel, f"{root_path}/Body", rest[b], (head, head_len), b)
+    if camera is not None:
+        _define_camera(stage, "/World/Camera", camera)
+    return stage
+
+
+def _define_skeleton(stage: Usd.Stage, path: str, rest: np.ndarray, offsets: np.ndarray) -> UsdSkel.Skeleton:
+    """Skeleton in the T-pose of this person's bone lengths. rest: (J, 3) world rest joints, offsets (J, 3)."""
+    eye = np.broadcast_to(np.eye(3), (len(offsets), 3, 3))
+    skel = UsdSkel.Skeleton.Define(stage, path)
+    skel.CreateJointsAttr(joint_paths())
+    skel.CreateJointNamesAttr(list(SKELETON.names))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(eye, rest)))
+    rest_local = offsets.copy()
+    rest_local[0] = 0.0                                                        # root rest at the origin
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(eye, rest_local)))
+    return skel
+
+
+def _define_animation(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, root: np.ndarray,
+                      quat: np.ndarray, offsets: np.ndarray) -> None:
+    """root (T, 3), quat (T, J, 4) wxyz, offsets (J, 3). Samples at every time code, scales included
+    (some viewers drop an animation with unauthored scales)."""
+    T, J, _ = quat.shape
+    anim = UsdSkel.Animation.Define(stage, path)
+    anim.CreateJointsAttr(joint_paths())
+    tr_attr, rot_attr, sc_attr = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr(), anim.CreateScalesAttr()
+    xyzw = np.ascontiguousarray(quat[..., [1, 2, 3, 0]], dtype=np.float32)    # Vt quat arrays are (x, y, z, w)
+    ones = Vt.Vec3hArray.FromNumpy(np.ones((J, 3), np.float16))
+    for t in range(T):
+        tr = offsets.copy()
+        tr[0] = root[t]
+        tr_attr.Set(Vt.Vec3fArray.FromNumpy(tr.astype(np.float32)), Usd.TimeCode(t))
+        rot_attr.Set(Vt.QuatfArray.FromNumpy(xyzw[t]), Usd.TimeCode(t))
+        sc_attr.Set(ones, Usd.TimeCode(t))
+    binding = UsdSkel.BindingAPI.Apply(skel.GetPrim())
+    binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+
+
+def bone_boxes(rest: np.ndarray, parents=PARENTS, width: float = BONE_WIDTH,
+               head: tuple[int, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One box per bone (parent -> child) in the rest pose, each bound to the parent joint.
+    rest (J, 3) world rest joints; head = (joint, length) adds a box above that joint bound to it.
+    Returns points (8N, 3), face vertex indices (6N*4,), joint index per point (8N,)."""
+    segs = [(rest[p], rest[j], p) for j, p in enumerate(parents) if p >= 0]
+    if head is not None:
+        segs.append((rest[head[0]], rest[head[0]] + np.array([0.0, head[1], 0.0]), head[0]))
+    corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * width / 2
+    quads = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]])
+    pts, faces, idx = [], [], []
+    for n, (a, c, joint) in enumerate(segs):
+        d = (c - a) / max(np.linalg.norm(c - a), 1e-9)
+        ref = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 1.0, 0])
+        u = np.cross(d, ref)
+        u /= np.linalg.norm(u)
+        v = np.cross(d, u)
+        ring = corners[:, :1] * u + corners[:, 1:] * v                          # (4, 3)
+        pts.append(np.concatenate([a + ring, c + ring]))
+        faces.append(quads + 8 * n)
+        idx.append(np.full(8, joint))
+    return np.concatenate(pts), np.concatenate(faces).ravel(), np.concatenate(idx)
+
+
+def _define_body(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, rest: np.ndarray,
+                 head: tuple[int, float], b: int) -> None:
+    """Box-per-bone mesh in the bind pose (rest (J, 3)), every vertex rigidly skinned (weight 1) to one joint."""
+    pts, face_idx, joint_idx = bone_boxes(rest, head=head)
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr([4] * (len(face_idx) // 4))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(face_idx.tolist()))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)                   # flat boxes, not subdivided blobs
+    mesh.CreateExtentAttr(UsdGeom.Mesh.ComputeExtent(mesh.GetPointsAttr().Get()))
+    hue = np.array([[0.8, 0.35, 0.2], [0.2, 0.5, 0.85], [0.3, 0.7, 0.3], [0.75, 0.6, 0.2]])[b % 4]
+    mesh.CreateDisplayColorAttr([Gf.Vec3f(*hue)])
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateJointIndicesPrimvar(False, 1).Set(Vt.IntArray(joint_idx.tolist()))
+    binding.CreateJointWeightsPrimvar(False, 1).Set(Vt.FloatArray([1.0] * len(joint_idx)))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
+
+
+def _define_camera(stage: Usd.Stage, path: str, camera: Camera) -> None:
+    """Pinhole camera at the origin. USD cameras look along -Z with +Y up, OpenCV ones along +Z with +Y
+    down: flip y and z. Lens in mm from a 36 mm sensor width (only the ratios matter)."""
+    cam = UsdGeom.Camera.Define(stage, path)
+    mm_per_px = SENSOR_WIDTH_MM / camera.width
+    cam.CreateFocalLengthAttr(camera.focal * mm_per_px)
+    cam.CreateHorizontalApertureAttr(camera.width * mm_per_px)
+    cam.CreateVerticalApertureAttr(camera.height * mm_per_px)
+    # the offsets place the film window's centre relative to the optical axis (USD y up, pixel v down)
+    cam.CreateHorizontalApertureOffsetAttr((camera.width / 2 - camera.cx) * mm_per_px)
+    cam.CreateVerticalApertureOffsetAttr((camera.cy - camera.height / 2) * mm_per_px)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000.0))
+    R = camera.R_c2w(torch.float64).numpy() @ np.diag([1.0, -1.0, -1.0])
+    cam.AddTransformOp().Set(Gf.Matrix4d(usd_matrix(R, np.zeros(3)).tolist()))
+
+
+def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[str] | None = None) -> None:
+    """Write ``motion`` (every batch entry one person) to ``path`` (.usda text, .usdc/.usd binary).
+    Atomic: written to a temporary file in the same folder, then renamed; nothing left on failure."""
+    path = Path(path)
+    if path.suffix.lower() not in USD_EXTENSIONS:
+        raise USDExportError(f"{path}: USD output must end in one of {', '.join(USD_EXTENSIONS)}")
+    if not path.parent.is_dir():
+        raise USDExportError(f"{path}: output folder {path.parent} does not exist")
+    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")  # same folder: atomic rename
+    try:
+        stage = build_stage(motion, camera, names)
+        if not stage.GetRootLayer().Export(str(tmp)):
+            raise USDExportError(f"{path}: USD could not write the file")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _open(path_or_stage) -> Usd.Stage:
+    if isinstance(path_or_stage, Usd.Stage):
+        return path_or_stage
+    stage = Usd.Stage.Open(str(path_or_stage))
+    if stage is None:
+        raise USDExportError(f"{path_or_stage}: not a readable USD file")
+    return stage
+
+
+def _skeleton_queries(stage: Usd.Stage) -> list[UsdSkel.SkeletonQuery]:
+    cache = UsdSkel.Cache()
+    queries = []
+    for prim in stage.Traverse():
+        if prim.IsA(UsdSkel.Root):
+            cache.Populate(UsdSkel.Root(prim), Usd.PrimDefaultPredicate)
+        elif prim.IsA(UsdSkel.Skeleton):
+            queries.append(cache.GetSkelQuery(UsdSkel.Skeleton(prim)))
+    if not queries:
+        raise USDExportError(f"{stage.GetRootLayer().identifier}: no UsdSkel.Skeleton in the stage")
+    return queries
+
+
+def read_usd_joints(path_or_stage) -> np.ndarray:
+    """World joint positions (P, T, J, 3) of every skeleton at time codes start .. end, evaluated by
+    UsdSkel (SkeletonQuery.ComputeJointWorldTransforms), so it checks what a viewer would show."""
+    stage = _open(path_or_stage)
+    times = range(int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode()) + 1)
+    out = []
+    for query in _skeleton_queries(stage):
+        per_t = []
+        for t in times:
+            xf = query.ComputeJointWorldTransforms(UsdGeom.XformCache(Usd.TimeCode(t)))
+            per_t.append(np.array(xf)[:, 3, :3])                               # row-vector: translation row
+        out.append(np.stack(per_t))
+    return np.stack(out)
+
+
+def read_usd_joint_names(path_or_stage) -> list[str]:
+    """Joint names (last path element) of the first skeleton."""
+    order = _skeleton_queries(_open(path_or_stage))[0].GetJointOrder()
+    return [Sdf.Path(str(p)).name for p in order]
