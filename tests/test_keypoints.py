@@ -1,5 +1,6 @@
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -263,3 +264,41 @@ def test_malformed_coco_and_npz_inputs(tmp_path):
     assert "inf.npz" in (m := _error(tmp_path / "inf.npz")) and "inf" in m
     (tmp_path / "broken.npz").write_bytes(b"not a zip")
     assert "broken.npz" in _error(tmp_path / "broken.npz")
+
+
+# ---------------------------------------------------------------------------------------------- examples
+
+EXAMPLES_DIR = Path(__file__).resolve().parent.parent / "assets" / "examples"
+CMU_DIR = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "cmu"
+
+
+@pytest.mark.parametrize("name", ["walk_clean", "walk_legs_hidden", "dance_missing_frames"])
+def test_shipped_examples_read_and_match_ground_truth(name):
+    kp = read_keypoints(EXAMPLES_DIR / name)
+    gt = np.load(EXAMPLES_DIR / name / "ground_truth.npz")
+    assert kp.format == "body25" and kp.persons == 1 and (kp.width, kp.height) == (1920, 1080)
+    assert gt["joints"].shape == (kp.frames, 12, 3) and 4.0 <= kp.frames / float(gt["fps"]) <= 6.0
+    uv, _ = CAM.project(torch.as_tensor(gt["joints"]))
+    d = kp.data[0]
+    for slot, j in [(5, 6), (2, 7), (13, 2), (10, 3), (7, 10), (4, 11)]:   # LShoulder, RShoulder, knees, wrists
+        seen = d[:, slot, 2] > 0
+        assert (d[seen, slot, :2] - uv[seen, j]).norm(dim=-1).mean() < 5.0
+    gone = (d[:, :, 2] == 0).all(-1)
+    legs = (d[:, [9, 10, 11, 12, 13, 14], 2] == 0).all(-1)
+    if name == "walk_legs_hidden":
+        assert 0.38 <= legs.float().mean() <= 0.42 and not gone.any()
+    elif name == "dance_missing_frames":
+        assert 0.08 <= gone.float().mean() <= 0.15
+    else:
+        assert not legs.any()
+    assert (torch.as_tensor(gt["hidden"]) == (d[:, [12, 9, 13, 10, 14, 11, 5, 2, 6, 3, 7, 4], 2] == 0)).all()
+
+
+@pytest.mark.skipif(not (CMU_DIR / "08_04.bvh").is_file(), reason="CMU clips not available")
+def test_examples_are_deterministic(tmp_path):
+    pytest.importorskip("seqprior.bvh")
+    from seqprior.examples import EXAMPLES, build_example
+    spec = EXAMPLES[0]
+    build_example(spec, CMU_DIR, tmp_path)
+    for f in ["000000_keypoints.json", "000077_keypoints.json", "camera.json"]:
+        assert (tmp_path / spec.name / f).read_text() == (EXAMPLES_DIR / spec.name / f).read_text()
