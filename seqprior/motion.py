@@ -48,12 +48,14 @@ def feature_joint_mask(joint_mask: Tensor) -> Tensor:
 @dataclass
 class Motion:
     """A batch of motions. root_pos (B, T, 3), rot (B, T, J, 3, 3) local (rot[:, :, 0] = root),
-    contacts (B, T, 4), scales (B, 4) bone-length scales, fps. World frame: Y up, metres."""
+    contacts (B, T, 4), scales (B, 4) bone-length scales, fps. World frame: Y up, metres; a
+    reconstruction's world has the ground at y = 0 and its camera at (0, camera_height, 0)."""
     root_pos: Tensor
     rot: Tensor
     contacts: Tensor
     scales: Tensor = field(default=None)
     fps: float = 30.0
+    camera_height: float | None = None   # where the static camera sits above the ground (world frame), if known
 
     def __post_init__(self):
         if self.root_pos.dim() == 2:  # a single motion: add the batch dim
@@ -100,7 +102,7 @@ class Motion:
 
     def __getitem__(self, i) -> "Motion":
         sl = slice(i, i + 1) if isinstance(i, int) else i
-        return Motion(self.root_pos[sl], self.rot[sl], self.contacts[sl], self.scales[sl], self.fps)
+        return Motion(self.root_pos[sl], self.rot[sl], self.contacts[sl], self.scales[sl], self.fps, self.camera_height)
 
     def detach(self) -> "Motion":
         return replace(self, root_pos=self.root_pos.detach(), rot=self.rot.detach(),

@@ -83,7 +83,8 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
         head_len = SKELETON.head_top * float(m.scales[b, 0] * m.scales[b, group])
         _define_body(stage, skel, f"{root_path}/Body", rest[b], (head, head_len), b)
     if camera is not None:
-        _define_camera(stage, "/World/Camera", camera)
+        height = motion.camera_height if motion.camera_height is not None else 0.0
+        _define_camera(stage, "/World/Camera", camera, np.array([0.0, float(height), 0.0]))
     return stage
 
 
@@ -163,8 +164,8 @@ def _define_body(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, rest: np.n
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
 
 
-def _define_camera(stage: Usd.Stage, path: str, camera: Camera) -> None:
-    """Pinhole camera at the origin. USD cameras look along -Z with +Y up, OpenCV ones along +Z with +Y
+def _define_camera(stage: Usd.Stage, path: str, camera: Camera, position: np.ndarray) -> None:
+    """Pinhole camera at ``position`` (the motion's world frame). USD cameras look along -Z with +Y up, OpenCV ones along +Z with +Y
     down: flip y and z. Lens in mm from a 36 mm sensor width (only the ratios matter)."""
     cam = UsdGeom.Camera.Define(stage, path)
     mm_per_px = SENSOR_WIDTH_MM / camera.width
@@ -176,7 +177,7 @@ def _define_camera(stage: Usd.Stage, path: str, camera: Camera) -> None:
     cam.CreateVerticalApertureOffsetAttr((camera.cy - camera.height / 2) * mm_per_px)
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000.0))
     R = camera.R_c2w(torch.float64).numpy() @ np.diag([1.0, -1.0, -1.0])
-    cam.AddTransformOp().Set(Gf.Matrix4d(usd_matrix(R, np.zeros(3)).tolist()))
+    cam.AddTransformOp().Set(Gf.Matrix4d(usd_matrix(R, position).tolist()))
 
 
 def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[str] | None = None) -> None:

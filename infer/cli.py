@@ -1,0 +1,62 @@
+"""seqprior-infer: 2D keypoints (OpenPose folder, COCO-17 json, npz) -> 3D motion in USD (or npz/json).
+Thin: parses flags and calls the library. Bad input: one line on stderr, exit 2, no output file."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="seqprior-infer", description=__doc__)
+    ap.add_argument("input", type=Path, help="OpenPose folder, COCO-17 .json or .npz")
+    ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json")
+    ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"))
+    ap.add_argument("--focal", type=float, help="focal length in pixels (default: camera.json or a default FOV)")
+    ap.add_argument("--pitch", type=float, default=0.0, help="camera pitch in degrees, > 0 looks up (default level)")
+    ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30)")
+    ap.add_argument("--method", choices=("prior", "fit"), default="prior")
+    ap.add_argument("--steps", type=int, help="denoising steps (default: the checkpoint's)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    ap.add_argument("--checkpoint", type=Path, help="prior checkpoint (default: the shipped one)")
+    ap.add_argument("--preview", type=Path, help="also render FILE.png|.gif|.mp4 of the result over the 2D")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import math
+
+    from seqprior.checkpoint import CheckpointError
+    from seqprior.inference import InputError, check_output, resolve_camera, run_method, write_output, write_preview
+    from seqprior.keypoints import KeypointError, read_keypoints
+    from seqprior.training import resolve_device
+    t0 = time.time()
+    try:
+        check_output(args.output)
+        if args.steps is not None and not 1 <= args.steps <= 1000:
+            raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")
+        if args.fps is not None and not args.fps > 0:
+            raise InputError(f"--fps must be positive, got {args.fps}")
+        kp = read_keypoints(args.input, fps=args.fps)
+        camera = resolve_camera(args.input, kp, args.image_size, args.focal, math.radians(args.pitch))
+        device = str(resolve_device(args.device))
+        motion = run_method(args.method, kp, camera, args.steps, args.seed,
+                            str(args.checkpoint) if args.checkpoint else None, device)
+        write_output(args.output, motion, camera)
+        if args.preview:
+            write_preview(args.preview, motion, kp, camera)
+    except (InputError, KeypointError, CheckpointError, ValueError) as e:
+        print(f"seqprior-infer: error: {e}", file=sys.stderr)
+        return 2
+    secs = time.time() - t0
+    dur = kp.frames / (kp.fps or 30.0)
+    print(f"wrote {args.output}: {motion.batch} person(s), {kp.frames} frames, {args.method}, "
+          f"{secs:.1f} s ({secs / max(dur, 1e-9):.2f} s per second of motion)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

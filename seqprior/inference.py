@@ -1,0 +1,91 @@
+"""What ``seqprior-infer`` does, as library functions: camera from flags and camera.json, the two
+methods, and the outputs (USD, npz or json joint positions, preview pictures)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .camera import Camera
+from .keypoints import Keypoints, KeypointError, read_camera_json
+from .motion import Motion
+from .skeleton import PARENTS
+
+OUTPUT_SUFFIXES = (".usda", ".usd", ".usdc", ".npz", ".json")
+
+
+class InputError(ValueError):
+    """Bad input or options; str is one line naming the file and the problem."""
+
+
+def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None, pitch: float = 0.0) -> Camera:
+    """Flags override camera.json (inside an INPUT folder), which overrides sizes stored in the input."""
+    cam = read_camera_json(input_path) if input_path.is_dir() else None
+    cam = cam or {}
+    width, height = image_size or (cam.get("width") or kp.width, cam.get("height") or kp.height)
+    if not width or not height:
+        raise InputError(f"{input_path}: image size unknown: pass --image-size W H or add camera.json")
+    f = focal if focal is not None else cam.get("focal")
+    return Camera.from_image(int(width), int(height), f, pitch=pitch)
+
+
+def check_output(path: Path) -> None:
+    if path.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise InputError(f"{path}: output must end in one of {', '.join(OUTPUT_SUFFIXES)}")
+    if not path.parent.is_dir():
+        raise InputError(f"{path}: output folder {path.parent} does not exist")
+
+
+def run_method(method: str, kp: Keypoints, camera: Camera, steps: int | None, seed: int,
+               checkpoint: str | None, device: str) -> Motion:
+    """Reconstruct every track of ``kp`` with ``method`` ('prior' or 'fit'). World frame, ground y = 0."""
+    if method == "fit":
+        from .fit import fit
+        return fit(kp, camera, generator=torch.Generator().manual_seed(seed))
+    from .prior import Prior
+    prior = Prior.load(checkpoint, device=device)
+    return prior.reconstruct(kp, camera, steps=steps, seed=seed)
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_output(path: Path, motion: Motion, camera: Camera) -> None:
+    """.usd(a|c): the USD contract; .npz: joints (P, T, 22, 3), names, fps; .json: the same as lists."""
+    from .skeleton import JOINT_NAMES
+    suffix = path.suffix.lower()
+    if suffix in (".usda", ".usd", ".usdc"):
+        motion.save_usd(path, camera=camera)
+        return
+    joints = motion.fk()[0].detach().cpu().numpy().astype(np.float32)
+    if suffix == ".npz":
+        _atomic(path, lambda p: np.savez_compressed(p, joints=joints, names=np.array(JOINT_NAMES), fps=motion.fps))
+    else:
+        doc = {"fps": motion.fps, "names": list(JOINT_NAMES), "joints": joints.round(5).tolist()}
+        _atomic(path, lambda p: p.write_text(json.dumps(doc)))
+
+
+def write_preview(path: Path, motion: Motion, kp: Keypoints, camera: Camera) -> None:
+    """The reconstructed skeletons projected over the input keypoints (.png sheet, .gif, .mp4)."""
+    from .render import render_overlay_frames, write_animation
+    pos = motion.fk()[0].detach()                                              # (P, T, J, 3) world
+    pos = pos - torch.tensor([0.0, motion.camera_height or 0.0, 0.0])         # back to the camera's frame
+    uv, _ = camera.project(pos)                                                # (P, T, J, 2)
+    T, J = uv.shape[1:3]
+    # all persons in one picture: stack them as one skeleton of P * J joints
+    parents = [p + J * i if p >= 0 else -1 for i in range(motion.batch) for p in PARENTS]
+    joints_uv = uv.permute(1, 0, 2, 3).reshape(T, -1, 2)
+    kp2d = kp.data.permute(1, 0, 2, 3).reshape(T, -1, 3)
+    write_animation(path, render_overlay_frames(joints_uv, kp2d, camera.width, camera.height, parents), fps=motion.fps)
