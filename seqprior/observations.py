@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .keypoint_formats import KeypointFormat, load_format, marker_positions, to_canonical
+from .keypoint_formats import NUM_CANONICAL, KeypointFormat, load_format, marker_positions, to_canonical
 from .keypoints import MIN_CONFIDENCE
 from .motion import Motion
 from .rotations import axis_rotation, yaw_matrix
@@ -293,7 +293,9 @@ def swap_left_right(kp: Tensor, fmt: KeypointFormat, rate: float | Tensor, gener
         raise ValueError("observations.py: swap_left_right keypoints must include each one's mirror")
     count = (_per_sample(rate, B) * T).round().long()
     mask = _burst_mask(count, T, _per_sample(burst, B), generator)
-    return torch.where(mask[:, :, None, None], kp[:, :, perm], kp)
+    out = kp.clone()
+    out[mask] = kp[mask][:, perm]                                            # only the swapped frames
+    return out
 
 
 def add_outliers(kp: Tensor, rate: float | Tensor, generator: torch.Generator,
@@ -304,18 +306,20 @@ def add_outliers(kp: Tensor, rate: float | Tensor, generator: torch.Generator,
     at least ``min_size_px``) and gets a moderate confidence in the ``confidence`` range.
     kp (B, T, K, 3) -> (B, T, K, 3)."""
     B, T, K, _ = kp.shape
+    g = generator
     vis = _visible(kp)
-    big = torch.finfo(kp.dtype).max
-    lo = torch.where(vis[..., None], kp[..., :2], big).amin(2)
-    hi = torch.where(vis[..., None], kp[..., :2], -big).amax(2)
-    size = torch.where(vis.any(-1), (hi - lo).norm(dim=-1), 0.0).clamp(min=min_size_px)   # (B, T)
-    hit = vis & (torch.rand(B, T, K, generator=generator) < _per_sample(rate, B).view(B, 1, 1))
-    angle = 2 * math.pi * torch.rand(B, T, K, generator=generator)
-    r = size[..., None] * (distance[0] + (distance[1] - distance[0]) * torch.rand(B, T, K, generator=generator))
-    moved = kp[..., :2] + (r[..., None] * torch.stack([angle.cos(), angle.sin()], -1)).to(kp)
-    conf = (confidence[0] + (confidence[1] - confidence[0]) * torch.rand(B, T, K, generator=generator)).to(kp)
-    out = torch.cat([moved, conf[..., None]], -1)
-    return torch.where(hit[..., None], out, kp)
+    hit = vis & (torch.rand(B, T, K, generator=g) < _per_sample(rate, B).view(B, 1, 1))
+    b, t, k = hit.nonzero(as_tuple=True)                                     # few: work on those only
+    lo = torch.where(vis[..., None], kp[..., :2], math.inf).amin(2)
+    hi = torch.where(vis[..., None], kp[..., :2], -math.inf).amax(2)
+    size = (hi[b, t] - lo[b, t]).norm(dim=-1).clamp(min=min_size_px)         # (N,) bbox diagonal
+    n = len(b)
+    angle = 2 * math.pi * torch.rand(n, generator=g)
+    r = size * (distance[0] + (distance[1] - distance[0]) * torch.rand(n, generator=g))
+    conf = confidence[0] + (confidence[1] - confidence[0]) * torch.rand(n, generator=g)
+    out = kp.clone()
+    out[b, t, k] = torch.stack([kp[b, t, k, 0] + r * angle.cos(), kp[b, t, k, 1] + r * angle.sin(), conf], -1).to(kp)
+    return out
 
 
 def truncate_to_image(kp: Tensor, width: float | Tensor, height: float | Tensor, margin: float = 0.0) -> Tensor:
@@ -431,23 +435,40 @@ def keypoints_to_rays(kp2d: Tensor, cams: CameraBatch, min_confidence: float = M
     return rays, vis
 
 
-def project_markers(motion: Motion, cams: CameraBatch, fmt: KeypointFormat, min_depth: float = 0.1) -> Tensor:
-    """Clean keypoints of ``fmt`` seen by ``cams``: (B, T, K, 3) pixels and confidence 1, or 0
-    (and x = y = 0) for markers closer than ``min_depth`` to the camera plane or behind it."""
-    pos, glob = motion.fk()
-    X = marker_positions(pos, glob, fmt, scale=motion.scales[:, :1])
+def _project(pos: Tensor, glob: Tensor, scales: Tensor, cams: CameraBatch, fmt: KeypointFormat,
+             min_depth: float) -> Tensor:
+    """FK output (B, T, 22, 3), (B, T, 22, 3, 3) and scales (B, 4) -> clean keypoints (B, T, K, 3)."""
+    X = marker_positions(pos, glob, fmt, scale=scales[:, :1])
     uv, depth = cams.project(X)
     front = (depth > min_depth)[..., None].to(uv)
     return torch.cat([uv * front, front], -1)
 
 
-def observe(motion: Motion, cams: CameraBatch, fmt_name: str, corruption: CorruptionConfig | None,
+def project_markers(motion: Motion, cams: CameraBatch, fmt: KeypointFormat, min_depth: float = 0.1) -> Tensor:
+    """Clean keypoints of ``fmt`` seen by ``cams``: (B, T, K, 3) pixels and confidence 1, or 0
+    (and x = y = 0) for markers closer than ``min_depth`` to the camera plane or behind it."""
+    pos, glob = motion.fk()
+    return _project(pos, glob, motion.scales, cams, fmt, min_depth)
+
+
+def observe(motion: Motion, cams: CameraBatch, formats: str | Sequence[str], corruption: CorruptionConfig | None,
             generator: torch.Generator) -> Observation:
-    """Motion (B, T) in the cameras' gravity-view frames -> what a detector of format ``fmt_name``
-    would report (corrupted by ``corruption``; None = clean), in canonical slots, with its rays."""
-    fmt = load_format(fmt_name)
-    clean = project_markers(motion, cams, fmt)
-    kp = clean if corruption is None else corrupt(clean, fmt, (cams.width, cams.height), corruption, generator)
-    kp2d = to_canonical(kp, fmt)
+    """Motion (B, T) in the cameras' gravity-view frames -> what a detector would report, in
+    canonical slots, with its rays. ``formats``: one keypoint format name for the batch or one per
+    sample; ``corruption`` None = clean keypoints."""
+    B, T = motion.batch, motion.frames
+    names = [formats] * B if isinstance(formats, str) else list(formats)
+    if len(names) != B:
+        raise ValueError(f"observations.py: observe got {len(names)} format names for {B} motions")
+    pos, glob = motion.fk()                                               # once for all formats
+    kp2d, kp_clean = pos.new_zeros(B, T, NUM_CANONICAL, 3), pos.new_zeros(B, T, NUM_CANONICAL, 3)
+    for name in dict.fromkeys(names):                                     # first-appearance order
+        fmt = load_format(name)
+        idx = [i for i, n in enumerate(names) if n == name]
+        idx = slice(None) if len(idx) == B else torch.tensor(idx)             # one format: no copies
+        sub = cams[idx]
+        clean = _project(pos[idx], glob[idx], motion.scales[idx], sub, fmt, 0.1)
+        kp = clean if corruption is None else corrupt(clean, fmt, (sub.width, sub.height), corruption, generator)
+        kp2d[idx], kp_clean[idx] = to_canonical(kp, fmt), to_canonical(clean, fmt)
     rays, vis = keypoints_to_rays(kp2d, cams)
-    return Observation(kp2d, rays, vis, to_canonical(clean, fmt))
+    return Observation(kp2d, rays, vis, kp_clean)

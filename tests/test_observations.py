@@ -98,6 +98,19 @@ def test_observe_canonical_slots(name):
     assert ((obs.vis >= 0) & (obs.vis <= 1)).all()
 
 
+def test_observe_mixed_formats_per_sample():
+    m = walking_motion(B=4, T=8)
+    gv, cams = sample_cameras(m, CameraConfig(), torch.Generator().manual_seed(6))
+    names = ["coco17", "body25", "coco17", "mediapipe33"]
+    mixed = observe(gv, cams, names, None, torch.Generator())
+    for i, name in enumerate(names):
+        one = observe(gv[i], cams[i:i + 1], name, None, torch.Generator())
+        assert torch.allclose(mixed.kp2d[i:i + 1], one.kp2d, atol=1e-4)
+        assert torch.allclose(mixed.rays[i:i + 1], one.rays, atol=1e-6)
+    with pytest.raises(ValueError):
+        observe(gv, cams, names[:3], None, torch.Generator())
+
+
 def test_pixel_noise_std():
     kp = clean_keypoints(B=2, T=200)
     kp[:, :, :3] = 0                                                # missing ones stay untouched
