@@ -1,0 +1,284 @@
+"""The training data pipeline: clean motion windows (procedural synthetic and retargeted BVH) ->
+random cameras -> gravity-view features and corrupted 2D keypoints, as one ``Batch``.
+
+Randomness is explicit: every sampling function takes a ``torch.Generator``; ``TrainingData`` owns one
+(seeded) for callers that do not pass their own. Validation draws from a separate seed stream
+(``VALIDATION_SEED_OFFSET``) and from held-out BVH clips, so it never overlaps training.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from dataclasses import dataclass, field, fields, replace
+from functools import lru_cache
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .bvh import BVHError, read_bvh, retarget
+from .keypoint_formats import FORMATS
+from .motion import Motion
+from .observations import CameraBatch, CameraConfig, CorruptionConfig, observe, sample_cameras
+from .rotations import matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
+from .skeleton import mirror_rotations
+from .synthetic import SyntheticConfig, generate
+
+# validation generators are seeded far above any training seed (torch's CPU generator keeps only the
+# low 32 bits of a seed, so the offset must stay below 2**32 to stay distinct)
+VALIDATION_SEED_OFFSET = 0x5EED0000
+CONTACT_MIRROR = (2, 3, 0, 1)        # left_ankle, left_foot, right_ankle, right_foot -> swapped
+
+
+class DataError(ValueError):
+    """A bad data configuration; the message names the file or folder and the problem."""
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    frames: int = 64
+    fps: float = 30.0
+    batch_size: int = 64
+    synthetic_fraction: float | None = None   # None: 0.5 with BVH clips, 1.0 without
+    bvh_dir: str | None = None
+    holdout: tuple[str, ...] = ()             # BVH file stems kept for validation
+    format_weights: tuple[tuple[str, float], ...] = (("body25", 0.6), ("coco17", 0.2), ("coco18", 0.1),
+                                                     ("mediapipe33", 0.1))
+    mirror_prob: float = 0.5
+    speed_range: tuple[float, float] = (0.8, 1.25)
+    position_range: float = 3.0               # metres, random ground-plane placement of BVH windows
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    corruption: CorruptionConfig = field(default_factory=CorruptionConfig)
+    synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
+
+
+@dataclass
+class Batch:
+    """x0 (B, T, 139) clean gravity-view features; scales (B, 4); kp2d (B, T, 25, 3) corrupted
+    canonical keypoints; rays (B, T, 25, 3); vis (B, T, 25); kp_clean (B, T, 25, 3) uncorrupted
+    projection; ground_y (B,) ground height in the gravity-view frame; cams; synthetic (B,) bool."""
+    x0: Tensor
+    scales: Tensor
+    kp2d: Tensor
+    rays: Tensor
+    vis: Tensor
+    kp_clean: Tensor
+    ground_y: Tensor
+    cams: CameraBatch
+    synthetic: Tensor
+
+    def to(self, device) -> "Batch":
+        return Batch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+
+# ----------------------------------------------------------------------------------------------
+# motion augmentation
+
+
+def cat_motions(motions: list[Motion]) -> Motion:
+    """Concatenate motion batches of the same length along the batch."""
+    motions = [m for m in motions if m.batch > 0]
+    cat = lambda name: torch.cat([getattr(m, name).float() for m in motions])  # noqa: E731
+    return Motion(cat("root_pos"), cat("rot"), cat("contacts"), cat("scales"), motions[0].fps)
+
+
+def mirror_motion(motion: Motion, mask: Tensor | None = None) -> Motion:
+    """Mirror across the YZ plane (x -> -x, left <-> right) the motions where mask (B,) is True (all if None)."""
+    idx = slice(None) if mask is None else mask.nonzero()[:, 0]           # compute only the mirrored ones
+    root, rot, contacts = motion.root_pos.clone(), motion.rot.clone(), motion.contacts.clone()
+    root[idx] = motion.root_pos[idx] * root.new_tensor([-1.0, 1.0, 1.0])
+    rot[idx] = mirror_rotations(motion.rot[idx])
+    contacts[idx] = motion.contacts[idx][..., list(CONTACT_MIRROR)]
+    return replace(motion, root_pos=root, rot=rot, contacts=contacts)
+
+
+def place_motion(motion: Motion, yaw: Tensor, position: Tensor) -> Motion:
+    """Turn each motion about +Y by yaw (B,) around its mean pelvis position, then move that point to
+    position (B, 3) (its y is ignored: the ground stays at y = 0)."""
+    R = yaw_matrix(yaw).to(motion.root_pos)                                   # (B, 3, 3)
+    centre = motion.root_pos.mean(1, keepdim=True) * motion.root_pos.new_tensor([1.0, 0.0, 1.0])
+    target = position.to(motion.root_pos)[:, None] * motion.root_pos.new_tensor([1.0, 0.0, 1.0])
+    root = (motion.root_pos - centre) @ R.transpose(-1, -2) + target          # row form of R @ x
+    rot = motion.rot.clone()
+    rot[:, :, 0] = R[:, None] @ motion.rot[:, :, 0]
+    return replace(motion, root_pos=root, rot=rot)
+
+
+def _lerp(x: Tensor, i0: Tensor, i1: Tensor, w: Tensor) -> Tensor:
+    """Rows of x (N, ...) interpolated between indices i0, i1 (n, T) by weights w (n, T) -> (n, T, ...)."""
+    w = w.view(*w.shape, *[1] * (x.dim() - 1))
+    return x[i0] * (1 - w) + x[i1] * w
+
+
+class MotionWindows:
+    """Random T-frame windows of long clips (each a batch-1 Motion at ``fps``, ground y = 0), with a
+    speed change (a window of round(T * speed) frames resampled to T: positions and 6D rotations
+    linear, contacts nearest), a random mirror, heading and ground position. Windows stay in the ground frame."""
+
+    def __init__(self, clips: list[Motion], frames: int, speed_range: tuple[float, float] = (1.0, 1.0),
+                 mirror_prob: float = 0.0, position_range: float = 0.0):
+        self.T, self.speed_range = frames, speed_range
+        self.mirror_prob, self.position_range = mirror_prob, position_range
+        need = math.ceil(frames * max(speed_range))
+        clips = [c for c in clips if c.frames >= need]
+        if not clips:
+            raise DataError(f"data.py: no clip has the {need} frames a window needs")
+        self.fps = clips[0].fps
+        self.lengths = torch.tensor([c.frames for c in clips])
+        self.offsets = torch.cumsum(self.lengths, 0) - self.lengths
+        self.root = torch.cat([c.root_pos[0].float() for c in clips])                   # (N, 3)
+        self.r6 = torch.cat([matrix_to_rot6d(c.rot[0].float()) for c in clips])         # (N, J, 6)
+        self.contacts = torch.cat([c.contacts[0].float() for c in clips])               # (N, 4)
+        self.scales = torch.cat([c.scales.float() for c in clips])                      # (C, 4)
+
+    def __len__(self) -> int:
+        return int(self.lengths.sum())
+
+    def sample(self, n: int, generator: torch.Generator) -> Motion:
+        """n augmented windows: a Motion (n, T) in a ground frame."""
+        g, T = generator, self.T
+        speed = self.speed_range[0] + (self.speed_range[1] - self.speed_range[0]) * torch.rand(n, generator=g)
+        span = (T * speed).round().clamp(min=2)                                  # source frames per window
+        # clips drawn by length so every frame is equally likely
+        clip = torch.multinomial(self.lengths.float(), n, replacement=True, generator=g)
+        start = (torch.rand(n, generator=g) * (self.lengths[clip] - span + 1)).floor()
+        s = start[:, None] + torch.linspace(0, 1, T)[None] * (span[:, None] - 1)   # (n, T) source times
+        i0 = s.floor().long()
+        i1 = torch.minimum(i0 + 1, self.lengths[clip, None] - 1)
+        base, w = self.offsets[clip, None], s - i0
+        r6 = _lerp(self.r6, base + i0, base + i1, w)
+        motion = Motion(_lerp(self.root, base + i0, base + i1, w), rot6d_to_matrix(r6),
+                        self.contacts[base + s.round().long()], self.scales[clip], self.fps)
+        motion = mirror_motion(motion, torch.rand(n, generator=g) < self.mirror_prob)
+        yaw = 2 * math.pi * torch.rand(n, generator=g)
+        pos = (2 * torch.rand(n, 3, generator=g) - 1) * self.position_range
+        return place_motion(motion, yaw, pos)
+
+
+# ----------------------------------------------------------------------------------------------
+# batches
+
+
+@lru_cache(maxsize=4)
+def load_clips(folder: str, fps: float) -> dict[str, Motion]:
+    """Every .bvh below ``folder``, retargeted at ``fps``, by file stem (cached: training and
+    validation share one load). Files that fail to load are skipped (``seqprior.bvh`` warns)."""
+    paths = sorted(Path(folder).rglob("*.bvh"))
+    if not paths:
+        raise DataError(f"{folder}: no .bvh files found (searched recursively)")
+    clips = {}
+    for path in paths:
+        try:
+            clips[path.stem] = retarget(read_bvh(path), fps)[0]
+        except BVHError as e:
+            import warnings
+            warnings.warn(f"skipping {e}")
+    return clips
+
+
+def _split_clips(cfg: DataConfig) -> tuple[list[Motion], list[Motion]]:
+    """(training clips, held-out clips) of ``cfg.bvh_dir``; both empty without one."""
+    if cfg.bvh_dir is None:
+        return [], []
+    clips = load_clips(str(cfg.bvh_dir), float(cfg.fps))
+    missing = set(cfg.holdout) - set(clips)
+    if missing:
+        raise DataError(f"{cfg.bvh_dir}: holdout clips not found: {', '.join(sorted(missing))}")
+    return ([m for k, m in clips.items() if k not in cfg.holdout], [clips[k] for k in cfg.holdout])
+
+
+def _draw_formats(n: int, cfg: DataConfig, g: torch.Generator) -> list[str]:
+    """n keypoint format names drawn by ``cfg.format_weights``."""
+    names, weights = zip(*cfg.format_weights)
+    unknown = set(names) - set(FORMATS)
+    if unknown:
+        raise DataError(f"data.py: unknown keypoint formats in format_weights: {sorted(unknown)}")
+    choice = torch.multinomial(torch.tensor(weights, dtype=torch.float), n, replacement=True, generator=g)
+    return [names[i] for i in choice.tolist()]
+
+
+def make_batch(motion: Motion, synthetic: Tensor, cfg: DataConfig, generator: torch.Generator) -> Batch:
+    """Ground-frame motions (B, T) -> a training ``Batch``: cameras, gravity-view features, 2D."""
+    motion_gv, cams = sample_cameras(motion, cfg.camera, generator)
+    obs = observe(motion_gv, cams, _draw_formats(motion.batch, cfg, generator), cfg.corruption, generator)
+    return Batch(motion_gv.features(), motion_gv.scales, obs.kp2d, obs.rays, obs.vis, obs.kp_clean,
+                 cams.ground_y, cams, synthetic)
+
+
+def _synthetic_config(cfg: DataConfig) -> SyntheticConfig:
+    return replace(cfg.synthetic, frames=cfg.frames, fps=cfg.fps)
+
+
+def _mixed_batch(n: int, frac: float, windows: MotionWindows | None, cfg: DataConfig,
+                 g: torch.Generator) -> Batch:
+    """n windows, round(n * frac) of them synthetic, the rest from ``windows``."""
+    n_syn = n if windows is None else int(round(n * frac))
+    parts = []
+    if n_syn:
+        parts.append(generate(n_syn, _synthetic_config(cfg), g)[0])
+    if n - n_syn:
+        parts.append(windows.sample(n - n_syn, g))
+    synthetic = torch.arange(n) < n_syn
+    return make_batch(cat_motions(parts), synthetic, cfg, g)
+
+
+class TrainingData:
+    """Endless random training batches: synthetic windows mixed with augmented BVH windows."""
+
+    def __init__(self, cfg: DataConfig, seed: int = 0):
+        self.cfg = cfg
+        train, _ = _split_clips(cfg)
+        self.windows = MotionWindows(train, cfg.frames, cfg.speed_range, cfg.mirror_prob,
+                                     cfg.position_range) if train else None
+        frac = cfg.synthetic_fraction if cfg.synthetic_fraction is not None else 0.5
+        self.synthetic_fraction = 1.0 if self.windows is None else float(frac)
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def batch(self, generator: torch.Generator | None = None) -> Batch:
+        """One batch of ``cfg.batch_size`` windows (randomness from ``generator`` or the own one)."""
+        g = self.generator if generator is None else generator
+        return _mixed_batch(self.cfg.batch_size, self.synthetic_fraction, self.windows, self.cfg, g)
+
+    def get_state(self) -> Tensor:
+        return self.generator.get_state()
+
+    def set_state(self, state: Tensor) -> None:
+        self.generator.set_state(state)
+
+    def prefetch(self, depth: int = 2):
+        """Iterate batches made in a background thread from the own generator (``depth`` ahead).
+        Deterministic for a seed; after ``set_state`` the thread restarts from that state."""
+        q: queue.Queue = queue.Queue(maxsize=depth)
+        stop = threading.Event()
+
+        def work():
+            while not stop.is_set():
+                q.put(self.batch())
+
+        thread = threading.Thread(target=work, daemon=True)
+        thread.start()
+        try:
+            while True:
+                yield q.get()
+        finally:
+            stop.set()
+            while thread.is_alive():
+                try:
+                    q.get_nowait()
+                except queue.Empty:
+                    thread.join(0.01)
+
+
+def validation_batches(cfg: DataConfig, n: int, seed: int = 0) -> dict[str, list[Batch]]:
+    """Deterministic held-out batches of ``cfg.batch_size`` windows, n windows per source:
+    "synthetic" (from a seed stream training never uses) and, with held-out BVH clips, "bvh"
+    (their windows at natural speed, unmirrored)."""
+    g = torch.Generator().manual_seed(VALIDATION_SEED_OFFSET + seed)
+    sizes = [min(cfg.batch_size, n - i) for i in range(0, n, cfg.batch_size)]
+    out = {"synthetic": [_mixed_batch(b, 1.0, None, cfg, g) for b in sizes]}
+    _, held = _split_clips(cfg)
+    if held:
+        windows = MotionWindows(held, cfg.frames, position_range=cfg.position_range)
+        out["bvh"] = [_mixed_batch(b, 0.0, windows, cfg, g) for b in sizes]
+    return out

@@ -1,0 +1,164 @@
+"""The training data pipeline (seqprior.data): windows, augmentation, batches, validation."""
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from seqprior.data import (Batch, DataConfig, MotionWindows, TrainingData, mirror_motion, place_motion,
+                           validation_batches)
+from seqprior.motion import FEATURE_DIM, Motion
+from seqprior.rotations import axis_rotation, yaw_matrix
+
+CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
+SHORT_CLIPS = ("05_01", "05_03")         # the two shortest CMU clips: fast to retarget
+
+
+def long_clip(T: int = 200, seed: int = 0) -> Motion:
+    """Stand-in long clip (batch 1) in a ground frame: walking along a curve, joints waving."""
+    g = torch.Generator().manual_seed(seed)
+    t = torch.arange(T) / 30.0
+    yaw = 0.3 * t
+    root = torch.stack([torch.sin(yaw) * 3, torch.full_like(t, 0.93), 1.1 * t], -1)
+    rot = torch.eye(3).repeat(T, 22, 1, 1)
+    rot[:, 0] = yaw_matrix(yaw)
+    for j in range(1, 22):
+        a, f = torch.rand(2, generator=g)
+        rot[:, j] = axis_rotation("XYZ"[j % 3], 0.5 * a * torch.sin(2 * math.pi * (0.5 + f) * t))
+    contacts = (torch.sin(2 * math.pi * t[:, None] + torch.tensor([0.0, 0.2, math.pi, math.pi + 0.2])) > 0).float()
+    scales = torch.tensor([[1.05, 0.8, 1.0, 1.1]])
+    return Motion(root, rot, contacts, scales, 30.0)
+
+
+def pairwise(p: torch.Tensor) -> torch.Tensor:
+    """(T, J, 3) -> (T*J, T*J) distances between all joints of all frames."""
+    p = p.flatten(0, 1)
+    return (p[:, None] - p[None]).norm(dim=-1)
+
+
+@pytest.fixture(scope="module")
+def bvh_dir(tmp_path_factory):
+    if not all((CMU / f"{s}.bvh").exists() for s in SHORT_CLIPS):
+        pytest.skip("CMU clips not available")
+    d = tmp_path_factory.mktemp("bvh")
+    for s in SHORT_CLIPS:
+        (d / f"{s}.bvh").symlink_to(CMU / f"{s}.bvh")
+    return str(d)
+
+
+def test_windows_exact_at_natural_speed():
+    clip = long_clip()
+    win = MotionWindows([clip], frames=32)
+    m = win.sample(8, torch.Generator().manual_seed(0))
+    assert m.root_pos.shape == (8, 32, 3) and m.rot.shape == (8, 32, 22, 3, 3) and m.contacts.shape == (8, 32, 4)
+    # natural speed, no mirror: every window is a contiguous slice of the clip, turned and moved
+    # rigidly on the ground (rotations via the 6D round trip)
+    for b in range(8):
+        err = (clip.rot[0, :-31, 1] - m.rot[b, 0, 1]).flatten(1).norm(dim=-1)
+        start = int(err.argmin())
+        ref = clip[0:1]
+        assert torch.allclose(m.rot[b, :, 1:], ref.rot[0, start:start + 32, 1:], atol=1e-5)
+        assert torch.equal(m.contacts[b], ref.contacts[0, start:start + 32])
+        assert torch.allclose(m.root_pos[b, :, 1], ref.root_pos[0, start:start + 32, 1], atol=1e-5)
+        p, q = m.fk()[0][b], ref.fk()[0][0, start:start + 32]
+        assert torch.allclose(pairwise(p), pairwise(q), atol=1e-4)
+
+
+def test_windows_speed_resample():
+    clip = long_clip()
+    clip.root_pos[..., 0] = 0                                         # straight on at 1.1 m/s
+    win = MotionWindows([clip], frames=32, speed_range=(1.25, 1.25))
+    m = win.sample(4, torch.Generator().manual_seed(1))
+    step = (m.root_pos[:, 1:] - m.root_pos[:, :-1])[..., [0, 2]].norm(dim=-1)
+    assert torch.allclose(step, torch.full_like(step, 1.1 / 30 * 39 / 31), atol=1e-4)   # 40 frames -> 32
+    R = m.rot
+    eye = torch.eye(3).expand_as(R)
+    assert torch.allclose(R @ R.transpose(-1, -2), eye, atol=1e-5)  # resampled rotations stay rotations
+    assert set(m.contacts.unique().tolist()) <= {0.0, 1.0}
+
+
+def test_mirror_twice_is_identity_and_mirrors_positions():
+    m = long_clip(T=40)
+    mm = mirror_motion(m)
+    back = mirror_motion(mm)
+    assert torch.allclose(back.root_pos, m.root_pos) and torch.allclose(back.rot, m.rot, atol=1e-6)
+    assert torch.equal(back.contacts, m.contacts)
+    from seqprior.skeleton import SKELETON
+    p, pm = m.fk()[0], mm.fk()[0]
+    expect = p[:, :, list(SKELETON.mirror)] * torch.tensor([-1.0, 1.0, 1.0])
+    assert torch.allclose(pm, expect, atol=1e-5)
+    assert torch.equal(mm.contacts, m.contacts[..., [2, 3, 0, 1]])
+    partial = mirror_motion(m, torch.tensor([False]))
+    assert torch.equal(partial.root_pos, m.root_pos)
+
+
+def test_place_motion_rigid_on_the_ground():
+    m = long_clip(T=40)
+    pl = place_motion(m, torch.tensor([1.0]), torch.tensor([[2.0, 5.0, -1.0]]))
+    p, q = m.fk()[0], pl.fk()[0]
+    assert torch.allclose(pairwise(p[0]), pairwise(q[0]), atol=1e-4)
+    assert torch.allclose(p[..., 1], q[..., 1], atol=1e-5)           # heights unchanged
+    assert torch.allclose(pl.root_pos[0, :, [0, 2]].mean(0), torch.tensor([2.0, -1.0]), atol=1e-5)
+
+
+def check_batch(b: Batch, B: int, T: int) -> None:
+    assert b.x0.shape == (B, T, FEATURE_DIM) and b.scales.shape == (B, 4)
+    assert b.kp2d.shape == (B, T, 25, 3) and b.rays.shape == (B, T, 25, 3) and b.kp_clean.shape == (B, T, 25, 3)
+    assert b.vis.shape == (B, T, 25) and b.ground_y.shape == (B,) and b.cams.batch == B
+    assert torch.isfinite(b.x0).all() and torch.isfinite(b.rays).all()
+    motion = Motion.from_features(b.x0, b.scales)
+    feet = motion.fk()[0][..., [7, 8, 10, 11], 1]                       # ankles and feet
+    low = feet.amin((1, 2)) - b.ground_y                                # lowest foot above the ground
+    assert (low > -0.05).all() and (low < 0.3).all()
+    assert (motion.root_pos[..., 2] > 0).float().mean() > 0.95          # in front of the camera
+    assert (b.vis > 0).float().mean() > 0.3
+
+
+def test_synthetic_batches_deterministic():
+    cfg = DataConfig(frames=16, batch_size=6)
+    data = TrainingData(cfg, seed=0)
+    a, b = data.batch(torch.Generator().manual_seed(3)), data.batch(torch.Generator().manual_seed(3))
+    c = data.batch(torch.Generator().manual_seed(4))
+    check_batch(a, 6, 16)
+    assert torch.equal(a.x0, b.x0) and torch.equal(a.kp2d, b.kp2d) and not torch.equal(a.x0, c.x0)
+    assert a.synthetic.all()
+    own = [TrainingData(cfg, seed=5).batch().x0 for _ in range(2)]
+    assert torch.equal(own[0], own[1])                                  # seed in, same batches out
+
+
+def test_bvh_and_mixed_batches(bvh_dir):
+    cfg = DataConfig(frames=16, batch_size=8, bvh_dir=bvh_dir, holdout=("05_03",))
+    data = TrainingData(cfg, seed=0)
+    assert data.synthetic_fraction == 0.5 and len(data.windows) < 200  # only 05_01 is trained on
+    b = data.batch(torch.Generator().manual_seed(0))
+    check_batch(b, 8, 16)
+    assert b.synthetic.sum() == 4
+    only_bvh = TrainingData(replace(cfg, synthetic_fraction=0.0), seed=0).batch()
+    check_batch(only_bvh, 8, 16)
+    assert not only_bvh.synthetic.any()
+    val = validation_batches(cfg, 10, seed=0)
+    assert set(val) == {"synthetic", "bvh"} and [v.x0.shape[0] for v in val["bvh"]] == [8, 2]
+    again = validation_batches(cfg, 10, seed=0)
+    assert torch.equal(val["bvh"][0].x0, again["bvh"][0].x0) and torch.equal(val["synthetic"][1].kp2d,
+                                                                          again["synthetic"][1].kp2d)
+    with pytest.raises(ValueError, match="holdout"):
+        TrainingData(replace(cfg, holdout=("nope",)))
+
+
+def test_validation_differs_from_training():
+    cfg = DataConfig(frames=16, batch_size=4)
+    val = validation_batches(cfg, 4, seed=0)
+    assert list(val) == ["synthetic"]
+    train = TrainingData(cfg, seed=0).batch()
+    assert not torch.allclose(val["synthetic"][0].x0, train.x0)
+
+
+def test_prefetch_matches_sequential():
+    cfg = DataConfig(frames=16, batch_size=4)
+    seq = TrainingData(cfg, seed=9)
+    expect = [seq.batch().x0 for _ in range(3)]
+    it = TrainingData(cfg, seed=9).prefetch(depth=2)
+    got = [next(it).x0 for _ in range(3)]
+    it.close()
+    assert all(torch.equal(a, b) for a, b in zip(expect, got))
