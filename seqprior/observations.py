@@ -150,12 +150,18 @@ def sample_cameras(motion: Motion, cfg: CameraConfig, generator: torch.Generator
     pitch = torch.atan2(aim[:, 1] - cam_h, dist) + torch.randn(B, generator=g) * math.radians(cfg.pitch_jitter)
     pitch = pitch.clamp(*(math.radians(p) for p in cfg.pitch_range))
     roll = _uniform(-cfg.roll_range, cfg.roll_range, B, g) * (math.pi / 180)
+    cams = CameraBatch(focal, width / 2, height / 2, width, height, pitch, roll, ground_y=-cam_h)
+    return to_gravity_view(motion, centre, yaw), cams
+
+
+def to_gravity_view(motion: Motion, centre: Tensor, yaw: Tensor) -> Motion:
+    """Ground-frame motions -> the gravity-view frame of a camera at centre (B, 3) whose view
+    direction on the ground is R_yaw @ +Z, yaw (B,): ``X_gv = R_yaw^T (X - c)``, root rotation too."""
     R = yaw_matrix(yaw).to(motion.root_pos)                                  # (B, 3, 3) gv -> ground
     root = (motion.root_pos - centre[:, None].to(motion.root_pos)) @ R        # row form of R^T (X - c)
     rot = motion.rot.clone()
     rot[:, :, 0] = R.transpose(-1, -2)[:, None] @ motion.rot[:, :, 0]
-    cams = CameraBatch(focal, width / 2, height / 2, width, height, pitch, roll, ground_y=-cam_h)
-    return replace(motion, root_pos=root, rot=rot), cams
+    return replace(motion, root_pos=root, rot=rot)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -343,7 +349,7 @@ class CorruptionConfig:
     clean_prob: float = 0.15                           # samples with only light noise and truncation
     clean_noise_px: float = 1.0
     noise_px: tuple[float, float] = (1.0, 8.0)
-    error_scale_px: float = 12.0                       # confidence falls as exp(-error / this)
+    error_scale_px: float = 20.0                       # confidence falls as exp(-error / this)
     conf_jitter: float = 0.15
     drop_joints_prob: float = 0.5
     drop_joints_rate: tuple[float, float] = (0.0, 0.12)
