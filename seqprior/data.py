@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
+import warnings
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from pathlib import Path
@@ -140,7 +141,7 @@ class MotionWindows:
         g, T = generator, self.T
         speed = self.speed_range[0] + (self.speed_range[1] - self.speed_range[0]) * torch.rand(n, generator=g)
         span = (T * speed).round().clamp(min=2)                                  # source frames per window
-        # clips drawn by length so every frame is equally likely
+        # clips drawn by length, so every frame is about equally likely
         clip = torch.multinomial(self.lengths.float(), n, replacement=True, generator=g)
         start = (torch.rand(n, generator=g) * (self.lengths[clip] - span + 1)).floor()
         s = start[:, None] + torch.linspace(0, 1, T)[None] * (span[:, None] - 1)   # (n, T) source times
@@ -172,7 +173,6 @@ def load_clips(folder: str, fps: float) -> dict[str, Motion]:
         try:
             clips[path.stem] = retarget(read_bvh(path), fps)[0]
         except BVHError as e:
-            import warnings
             warnings.warn(f"skipping {e}")
     return clips
 
