@@ -8,12 +8,11 @@ Randomness is explicit: every sampling function takes a ``torch.Generator``; ``T
 from __future__ import annotations
 
 import math
-import queue
-import threading
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from pathlib import Path
+from typing import Iterator
 
 import torch
 from torch import Tensor
@@ -42,6 +41,8 @@ class DataConfig:
     fps: float = 30.0
     batch_size: int = 64
     synthetic_fraction: float | None = None   # None: 0.5 with BVH clips, 1.0 without
+    synthetic_pool: int = 0                   # > 0: generate this many synthetic clips once and draw
+                                              # augmented windows from them (CPU training: generation is slow)
     bvh_dir: str | None = None
     holdout: tuple[str, ...] = ()             # BVH file stems kept for validation
     format_weights: tuple[tuple[str, float], ...] = (("body25", 0.6), ("coco17", 0.2), ("coco18", 0.1),
@@ -211,16 +212,32 @@ def _synthetic_config(cfg: DataConfig) -> SyntheticConfig:
 
 
 def _mixed_batch(n: int, frac: float, windows: MotionWindows | None, cfg: DataConfig,
-                 g: torch.Generator) -> Batch:
-    """n windows, round(n * frac) of them synthetic, the rest from ``windows``."""
+                 g: torch.Generator, pool: MotionWindows | None = None) -> Batch:
+    """n windows, round(n * frac) of them synthetic (fresh, or from ``pool``), the rest from ``windows``."""
     n_syn = n if windows is None else int(round(n * frac))
     parts = []
     if n_syn:
-        parts.append(generate(n_syn, _synthetic_config(cfg), g)[0])
+        parts.append(pool.sample(n_syn, g) if pool is not None else generate(n_syn, _synthetic_config(cfg), g)[0])
     if n - n_syn:
         parts.append(windows.sample(n - n_syn, g))
     synthetic = torch.arange(n) < n_syn
     return make_batch(cat_motions(parts), synthetic, cfg, g)
+
+
+def synthetic_pool(cfg: DataConfig, seed: int, chunk: int = 64) -> MotionWindows:
+    """``cfg.synthetic_pool`` synthetic clips long enough for the speed augmentation, made once
+    (deterministic for ``seed``), as a window source with the usual augmentation."""
+    from .progress import Progress
+    frames = math.ceil(cfg.frames * max(cfg.speed_range)) + 1
+    syn = replace(cfg.synthetic, frames=frames, fps=cfg.fps)
+    g = torch.Generator().manual_seed(seed)
+    clips = []
+    with Progress(cfg.synthetic_pool, "synthetic pool") as bar:
+        while len(clips) < cfg.synthetic_pool:
+            m = generate(min(chunk, cfg.synthetic_pool - len(clips)), syn, g)[0]
+            clips += [m[i] for i in range(m.batch)]
+            bar.update(m.batch)
+    return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range)
 
 
 class TrainingData:
@@ -233,12 +250,13 @@ class TrainingData:
                                      cfg.position_range) if train else None
         frac = cfg.synthetic_fraction if cfg.synthetic_fraction is not None else 0.5
         self.synthetic_fraction = 1.0 if self.windows is None else float(frac)
+        self.pool = synthetic_pool(cfg, seed + 7919) if cfg.synthetic_pool > 0 else None
         self.generator = torch.Generator().manual_seed(seed)
 
     def batch(self, generator: torch.Generator | None = None) -> Batch:
         """One batch of ``cfg.batch_size`` windows (randomness from ``generator`` or the own one)."""
         g = self.generator if generator is None else generator
-        return _mixed_batch(self.cfg.batch_size, self.synthetic_fraction, self.windows, self.cfg, g)
+        return _mixed_batch(self.cfg.batch_size, self.synthetic_fraction, self.windows, self.cfg, g, self.pool)
 
     def get_state(self) -> Tensor:
         return self.generator.get_state()
@@ -246,28 +264,34 @@ class TrainingData:
     def set_state(self, state: Tensor) -> None:
         self.generator.set_state(state)
 
-    def prefetch(self, depth: int = 2):
-        """Iterate batches made in a background thread from the own generator (``depth`` ahead).
-        Deterministic for a seed; after ``set_state`` the thread restarts from that state."""
-        q: queue.Queue = queue.Queue(maxsize=depth)
-        stop = threading.Event()
-
-        def work():
-            while not stop.is_set():
-                q.put(self.batch())
-
-        thread = threading.Thread(target=work, daemon=True)
-        thread.start()
-        try:
+    def batches(self, workers: int = 1, prefetch: int = 2) -> Iterator[Batch]:
+        """Endless batches from the own generator, the same sequence as repeated ``batch()``. With
+        ``workers=1`` they are made in a DataLoader worker process (a thread would fight the trainer
+        for the GIL), ``prefetch`` ahead; the own generator state follows the consumed batches, so
+        ``get_state`` after k batches resumes exactly at batch k + 1."""
+        if workers not in (0, 1):
+            raise DataError(f"data.py: batches(workers={workers}): one stream, so 0 or 1 worker")
+        if workers == 0:
             while True:
-                yield q.get()
-        finally:
-            stop.set()
-            while thread.is_alive():
-                try:
-                    q.get_nowait()
-                except queue.Empty:
-                    thread.join(0.01)
+                yield self.batch()
+        loader = torch.utils.data.DataLoader(_BatchStream(self), batch_size=None, num_workers=1,
+                                             prefetch_factor=prefetch)
+        for batch, state in loader:
+            self.generator.set_state(state)
+            yield batch
+
+
+class _BatchStream(torch.utils.data.IterableDataset):
+    """(batch, generator state after it) pairs of a TrainingData, from a copy of its generator."""
+
+    def __init__(self, data: TrainingData):
+        self.data, self.state = data, data.get_state()
+
+    def __iter__(self):
+        g = torch.Generator()
+        g.set_state(self.state)
+        while True:
+            yield self.data.batch(g), g.get_state()
 
 
 def validation_batches(cfg: DataConfig, n: int, seed: int = 0) -> dict[str, list[Batch]]:

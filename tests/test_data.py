@@ -119,12 +119,10 @@ def test_synthetic_batches_deterministic():
     cfg = DataConfig(frames=16, batch_size=6)
     data = TrainingData(cfg, seed=0)
     a, b = data.batch(torch.Generator().manual_seed(3)), data.batch(torch.Generator().manual_seed(3))
-    c = data.batch(torch.Generator().manual_seed(4))
     check_batch(a, 6, 16)
-    assert torch.equal(a.x0, b.x0) and torch.equal(a.kp2d, b.kp2d) and not torch.equal(a.x0, c.x0)
-    assert a.synthetic.all()
-    own = [TrainingData(cfg, seed=5).batch().x0 for _ in range(2)]
-    assert torch.equal(own[0], own[1])                                  # seed in, same batches out
+    assert torch.equal(a.x0, b.x0) and torch.equal(a.kp2d, b.kp2d) and a.synthetic.all()
+    own = TrainingData(cfg, seed=3).batch()                             # its own generator, same seed
+    assert torch.equal(own.x0, a.x0) and not torch.equal(data.batch().x0, a.x0)
 
 
 def test_bvh_and_mixed_batches(bvh_dir):
@@ -137,9 +135,9 @@ def test_bvh_and_mixed_batches(bvh_dir):
     only_bvh = TrainingData(replace(cfg, synthetic_fraction=0.0), seed=0).batch()
     check_batch(only_bvh, 8, 16)
     assert not only_bvh.synthetic.any()
-    val = validation_batches(cfg, 10, seed=0)
-    assert set(val) == {"synthetic", "bvh"} and [v.x0.shape[0] for v in val["bvh"]] == [8, 2]
-    again = validation_batches(cfg, 10, seed=0)
+    val = validation_batches(replace(cfg, batch_size=4), 6, seed=0)
+    assert set(val) == {"synthetic", "bvh"} and [v.x0.shape[0] for v in val["bvh"]] == [4, 2]
+    again = validation_batches(replace(cfg, batch_size=4), 6, seed=0)
     assert torch.equal(val["bvh"][0].x0, again["bvh"][0].x0) and torch.equal(val["synthetic"][1].kp2d,
                                                                           again["synthetic"][1].kp2d)
     with pytest.raises(ValueError, match="holdout"):
@@ -154,11 +152,17 @@ def test_validation_differs_from_training():
     assert not torch.allclose(val["synthetic"][0].x0, train.x0)
 
 
-def test_prefetch_matches_sequential():
+def test_worker_batches_match_sequential_and_resume():
     cfg = DataConfig(frames=16, batch_size=4)
     seq = TrainingData(cfg, seed=9)
     expect = [seq.batch().x0 for _ in range(3)]
-    it = TrainingData(cfg, seed=9).prefetch(depth=2)
-    got = [next(it).x0 for _ in range(3)]
+    data = TrainingData(cfg, seed=9)
+    it = data.batches(workers=1)
+    got = [next(it).x0 for _ in range(2)]
+    state = data.get_state()                                          # after 2 consumed batches
     it.close()
     assert all(torch.equal(a, b) for a, b in zip(expect, got))
+    resumed = TrainingData(cfg, seed=0)
+    resumed.set_state(state)
+    assert torch.equal(resumed.batch().x0, expect[2])
+    assert torch.equal(next(TrainingData(cfg, seed=9).batches(workers=0)).x0, expect[0])
