@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .keypoint_formats import NUM_CANONICAL, KeypointFormat, load_format, marker_positions, to_canonical
+from .keypoint_formats import CANONICAL, KeypointFormat, canonical_mask, load_format, marker_positions
 from .keypoints import MIN_CONFIDENCE
 from .motion import Motion
 from .rotations import axis_rotation, yaw_matrix
@@ -441,40 +441,33 @@ def keypoints_to_rays(kp2d: Tensor, cams: CameraBatch, min_confidence: float = M
     return rays, vis
 
 
-def _project(pos: Tensor, glob: Tensor, scales: Tensor, cams: CameraBatch, fmt: KeypointFormat,
-             min_depth: float) -> Tensor:
-    """FK output (B, T, 22, 3), (B, T, 22, 3, 3) and scales (B, 4) -> clean keypoints (B, T, K, 3)."""
-    X = marker_positions(pos, glob, fmt, scale=scales[:, :1])
-    uv, depth = cams.project(X)
-    front = (depth > min_depth)[..., None].to(uv)
-    return torch.cat([uv * front, front], -1)
-
-
 def project_markers(motion: Motion, cams: CameraBatch, fmt: KeypointFormat, min_depth: float = 0.1) -> Tensor:
     """Clean keypoints of ``fmt`` seen by ``cams``: (B, T, K, 3) pixels and confidence 1, or 0
     (and x = y = 0) for markers closer than ``min_depth`` to the camera plane or behind it."""
     pos, glob = motion.fk()
-    return _project(pos, glob, motion.scales, cams, fmt, min_depth)
+    X = marker_positions(pos, glob, fmt, scale=motion.scales[:, :1])
+    uv, depth = cams.project(X)
+    front = (depth > min_depth)[..., None].to(uv)
+    return torch.cat([uv * front, front], -1)
 
 
 def observe(motion: Motion, cams: CameraBatch, formats: str | Sequence[str], corruption: CorruptionConfig | None,
             generator: torch.Generator) -> Observation:
     """Motion (B, T) in the cameras' gravity-view frames -> what a detector would report, in
     canonical slots, with its rays. ``formats``: one keypoint format name for the batch or one per
-    sample; ``corruption`` None = clean keypoints."""
-    B, T = motion.batch, motion.frames
+    sample; ``corruption`` None = clean keypoints.
+
+    Works in canonical space throughout: a format's keypoint in a canonical slot is the same marker
+    (joint and offset) as the canonical one (tests/test_observations.py checks), so projecting the
+    canonical markers, blanking the slots a sample's format lacks and corrupting there equals doing
+    it in the format's own order and converting, with one pass for the whole batch."""
+    B = motion.batch
     names = [formats] * B if isinstance(formats, str) else list(formats)
     if len(names) != B:
         raise ValueError(f"observations.py: observe got {len(names)} format names for {B} motions")
-    pos, glob = motion.fk()                                               # once for all formats
-    kp2d, kp_clean = pos.new_zeros(B, T, NUM_CANONICAL, 3), pos.new_zeros(B, T, NUM_CANONICAL, 3)
-    for name in dict.fromkeys(names):                                     # first-appearance order
-        fmt = load_format(name)
-        idx = [i for i, n in enumerate(names) if n == name]
-        idx = slice(None) if len(idx) == B else torch.tensor(idx)             # one format: no copies
-        sub = cams[idx]
-        clean = _project(pos[idx], glob[idx], motion.scales[idx], sub, fmt, 0.1)
-        kp = clean if corruption is None else corrupt(clean, fmt, (sub.width, sub.height), corruption, generator)
-        kp2d[idx], kp_clean[idx] = to_canonical(kp, fmt), to_canonical(clean, fmt)
-    rays, vis = keypoints_to_rays(kp2d, cams)
-    return Observation(kp2d, rays, vis, kp_clean)
+    present = torch.stack([canonical_mask(load_format(n)) for n in names])            # (B, 25)
+    clean = project_markers(motion, cams, CANONICAL) * present[:, None, :, None]
+    kp = clean if corruption is None else corrupt(clean, CANONICAL, (cams.width, cams.height), corruption,
+                                                  generator)
+    rays, vis = keypoints_to_rays(kp, cams)
+    return Observation(kp, rays, vis, clean)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from seqprior.camera import Camera
-from seqprior.keypoint_formats import FORMATS, canonical_mask, load_format
+from seqprior.keypoint_formats import FORMATS, canonical_mask, load_format, to_canonical
 from seqprior.motion import Motion
 from seqprior.observations import (CameraBatch, CameraConfig, CorruptionConfig, add_outliers, add_pixel_noise,
                                    base_confidence, corrupt, drop_frames, drop_joints, hide_span, keypoint_group,
@@ -96,6 +96,17 @@ def test_observe_canonical_slots(name):
     missing = obs.kp2d[..., 2] == 0
     assert (obs.kp2d[..., :2][missing] == 0).all() and (obs.rays[missing] == 0).all()
     assert ((obs.vis >= 0) & (obs.vis <= 1)).all()
+
+
+@pytest.mark.parametrize("name", FORMATS)
+def test_format_markers_equal_canonical_markers(name):
+    """observe() works in canonical space; that is exact only if shared slots are the same markers."""
+    fmt = load_format(name)
+    m = walking_motion(B=2, T=4)
+    gv, cams = sample_cameras(m, CameraConfig(), torch.Generator().manual_seed(7))
+    own = to_canonical(project_markers(gv, cams, fmt), fmt)
+    canon = project_markers(gv, cams, load_format("body25")) * canonical_mask(fmt)[:, None]
+    assert torch.allclose(own, canon, atol=1e-4)
 
 
 def test_observe_mixed_formats_per_sample():
@@ -207,8 +218,8 @@ def test_corrupt_mix_deterministic():
     m = walking_motion(B=32, T=32)
     gv, cams = sample_cameras(m, CameraConfig(), torch.Generator().manual_seed(0))
     clean = project_markers(gv, cams, fmt)
-    run = lambda s: corrupt(clean, fmt, (cams.width, cams.height), CorruptionConfig(), torch.Generator().manual_seed(s))  # noqa: E731
-    a, b, c = run(7), run(7), run(8)
+    size = (cams.width, cams.height)
+    a, b, c = (corrupt(clean, fmt, size, CorruptionConfig(), torch.Generator().manual_seed(s)) for s in (7, 7, 8))
     assert torch.equal(a, b) and not torch.equal(a, c)
     missing = a[..., 2] == 0
     assert (a[..., :2][missing] == 0).all()
