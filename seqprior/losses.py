@@ -14,10 +14,10 @@ from .skeleton import SKELETON, forward_kinematics, scaled_offsets
 @dataclass(frozen=True)
 class LossWeights:
     features: float = 1.0      # normalised feature MSE
-    joints: float = 4.0        # FK joint positions (m, L2)
-    velocity: float = 20.0     # FK joint velocities (m / frame)
-    rays: float = 40.0         # direction of each canonical marker from the camera (reprojection)
-    contact: float = 10.0      # a foot in contact does not slide (m / frame)
+    joints: float = 20.0       # FK joint positions (squared m)
+    velocity: float = 200.0    # FK joint velocities (squared m / frame)
+    rays: float = 200.0        # direction of each canonical marker from the camera (reprojection)
+    contact: float = 200.0     # a foot in contact does not slide (squared m / frame)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -58,7 +58,7 @@ def total_loss(pred_n: Tensor, target_n: Tensor, pred: Tensor, target: Tensor, s
     terms = geometry_losses(pred, target, scales, frame_weight)
     terms["features"] = (pred_n - target_n).square().mean()
     total = sum(getattr(weights, k) * v for k, v in terms.items())
-    return total, {k: float(v) for k, v in terms.items()}
+    return total, {k: float(v.detach()) for k, v in terms.items()}
 
 
 __all__ = ["LossWeights", "fk_features", "marker_directions", "geometry_losses", "total_loss", "CONTACTS"]

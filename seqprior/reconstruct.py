@@ -13,10 +13,8 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .ground import estimate_ground, motion_contacts, to_world
-from .keypoint_formats import CANONICAL
 from .losses import fk_features, marker_directions
-from .motion import CONTACTS, FEATURE_DIM, Motion
+from .motion import FEATURE_DIM, Motion
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
 
@@ -27,7 +25,8 @@ class ReconstructConfig:
     guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
     guidance_t_max: float = 0.8      # guide only below this diffusion time
-    refine_iters: int = 60           # refinement steps after blending (0 = prior output only)
+    refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
+    refine_iters: int = 60           # refinement: steps on everything (0 = the prior's output only)
     refine_anchor: float = 1.0       # weight keeping the refinement close to the prior's motion
 
 
@@ -66,17 +65,22 @@ def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: R
     return blend_windows(y.cpu(), starts, T, W)
 
 
+def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig) -> Motion:
+    """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
+    the prior's output (this is where the bone scales are estimated). Returns a world-frame motion."""
+    from .fit import FitConfig, fit
+    fit_cfg = FitConfig(iterations=(cfg.refine_root_iters, cfg.refine_iters))
+    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor)
+
+
 def reconstruct(prior, keypoints, camera: Camera, steps: int = 20, seed: int = 0,
                 cfg: ReconstructConfig = ReconstructConfig()) -> Motion:
-    """Keypoints (P tracks) -> Motion batch of P in the world frame (ground y = 0), fps of the input."""
+    """Keypoints (P tracks) -> Motion batch of P in the world frame (ground y = 0, camera at
+    (0, camera_height, 0)), at the input's fps."""
     fps = float(keypoints.fps or 30.0)
-    canon = keypoints.canonical().float()
-    rays, vis = observation_rays(canon, camera)
-    x = prior_motion(prior, rays, vis, steps, seed, cfg)
-    motion = Motion.from_features(x, fps=fps)
+    rays, vis = observation_rays(keypoints.canonical().float(), camera)
+    motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg), fps=fps)
     if cfg.refine_iters > 0:
-        motion = refine(motion, keypoints, camera, cfg)
-    pos = motion.fk()[0]
-    ground = estimate_ground(pos, motion.contacts, motion.scales)
-    world = to_world(motion, ground)
-    return world
+        return refine(motion, keypoints, camera, cfg)
+    from .fit import place_on_ground
+    return place_on_ground(motion)

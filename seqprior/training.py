@@ -66,6 +66,7 @@ def train_step(model, batch, stats: FeatureStats, p: Preset, gen: torch.Generato
     return total_loss(pred_n, x0n, stats.denormalize(pred_n), x0, batch.scales.to(device), p.train.loss)
 
 
+
 @torch.no_grad()
 def validate(model, batches, stats: FeatureStats, p: Preset, device, steps: int = 10) -> dict:
     """Conditional reconstruction from the (corrupted) 2D of held-out windows: root-aligned MPJPE (mm)."""
@@ -128,9 +129,9 @@ class Trainer:
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path, map_location=self.device)
-        if ck["config"] != self.p.to_dict():
+        if _without_steps(ck["config"]) != _without_steps(self.p.to_dict()):
             raise ValueError(f"{path}: --resume with a different config than the checkpoint's; "
-                             "use the same --preset/--config (and --steps) as the run you resume")
+                             "use the same --preset/--config as the run you resume (only --steps may change)")
         self.model.load_state_dict(ck["model"])
         self.ema.load_state_dict(ck["ema"])
         self.opt.load_state_dict(ck["optimizer"])
@@ -156,16 +157,18 @@ class Trainer:
         for e, m in zip(self.ema.parameters(), self.model.parameters()):
             e.lerp_(m, 1 - d)
 
-    def run(self) -> dict:
+    def run(self, stop_at: int | None = None) -> dict:
+        """Train to ``train.steps`` (or stop early at ``stop_at``, as a kill would; for tests)."""
         tc = self.p.train
         self.out.mkdir(parents=True, exist_ok=True)
         last_loss = float("nan")
+        stream = self.data.batches(workers=1)   # made in a worker process, resumable exactly
         with Progress(tc.steps, "train", enabled=self.rank == 0, start=self.step) as bar:
-            while self.step < tc.steps:
+            while self.step < min(tc.steps, stop_at or tc.steps):
                 t0 = time.time()
                 for g in self.opt.param_groups:
                     g["lr"] = lr_at(self.step, self.p)
-                loss, terms = train_step(self.net, self.data.batch(self.gen), self.stats, self.p, self.gen, self.device)
+                loss, terms = train_step(self.net, next(stream), self.stats, self.p, self.gen, self.device)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)
@@ -201,6 +204,10 @@ class Trainer:
             steps = [v["step"] for v in self.history["val"]]
             save_plot(self.out / "val.png", {k: (steps, [v[k] for v in self.history["val"]]) for k in keys},
                       title="validation", xlabel="step", ylabel="mm")
+
+
+def _without_steps(config: dict) -> dict:
+    return {**config, "train": {k: v for k, v in config["train"].items() if k != "steps"}}
 
 
 def _running_mean(v: list[float], k: int) -> list[float]:

@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"seqprior-train: {e}", file=sys.stderr)
         return 2
+    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "config.json").write_text(json.dumps(preset.to_dict(), indent=1))
     result = trainer.run()
     print(json.dumps(result))
