@@ -73,11 +73,11 @@ def foot_contacts(feet: Tensor, fps: float, floor: Tensor | None = None,
 
 
 def to_world(motion_gv: Motion, ground_y: Tensor) -> Motion:
-    """Shift a gravity-view motion so its ground is at y = 0 (the camera then sits at -ground_y).
-    ground_y: (B,)."""
+    """Shift a gravity-view motion so its ground is at y = 0: the camera then sits at -ground_y
+    (``camera_height``: the mean over the batch, one camera films every person). ground_y: (B,)."""
     shift = torch.zeros_like(motion_gv.root_pos[:, :1])                       # (B, 1, 3)
     shift[..., 1] = ground_y.to(shift).reshape(-1, 1)
-    return replace(motion_gv, root_pos=motion_gv.root_pos - shift)
+    return replace(motion_gv, root_pos=motion_gv.root_pos - shift, camera_height=float(-ground_y.mean()))
 
 
 def motion_contacts(joints_world: Tensor, scales: Tensor, fps: float) -> Tensor:

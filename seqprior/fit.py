@@ -1,0 +1,352 @@
+"""The no-prior baseline: fit the skeleton to 2D keypoints by optimisation (HuMoR stages 1-2 in spirit).
+
+Per person, every frame at once (batched over persons and frames): root position (T, 3), root and
+local rotations in 6D (T, 22, 6) and the torso / arms / legs bone scales (the overall scale stays
+fixed: monocular depth and body size are interchangeable). Objective: Geman-McClure robust,
+confidence-weighted reprojection of the input format's virtual markers (pixels normalised by the
+focal), joint velocity and acceleration smoothness, a pose regulariser (distance to a neutral
+standing pose, knees and elbows bend one way only), a bone-scale prior and, optionally, an anchor
+to an initial motion (``init``: e.g. a prior's reconstruction, refined by the same routine).
+Stage 1 fits the root position and orientation per frame from the torso keypoints, starting from
+four facing directions (towards, away, both sides) and keeping per frame the best; stage 2 fits
+everything with the temporal terms, which also fill the frames without detection.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import torch
+from torch import Tensor
+
+from .camera import Camera
+from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
+from .keypoint_formats import CANONICAL, KeypointFormat, load_format, marker_positions
+from .motion import ROTATIONS, ROOT_POS, Motion
+from .rotations import axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
+from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
+
+SCALE_RANGE = (0.6, 1.3)   # free bone scales (torso, arms, legs); CMU torsos retarget to ~0.7
+TORSO_JOINTS = ("pelvis", "left_hip", "right_hip", "spine1", "spine2", "spine3", "neck", "left_collar",
+                "right_collar", "head", "left_shoulder", "right_shoulder")
+# canonical (BODY_25) slot pairs whose length gives the depth: torso sides, thighs, shins
+DEPTH_SEGMENTS = ((2, 9), (5, 12), (1, 8), (9, 10), (12, 13), (10, 11), (13, 14))
+# hinge joints: (joint, hinge axis, side the child bone swings to when flexing), rest-pose axes
+HINGES = (("left_knee", (1, 0, 0), (0, 0, -1)), ("right_knee", (1, 0, 0), (0, 0, -1)),
+          ("left_elbow", (0, 1, 0), (0, 0, 1)), ("right_elbow", (0, 1, 0), (0, 0, 1)))
+# neutral standing pose the regulariser pulls to: (joint, axis, degrees)
+NEUTRAL = (("left_shoulder", "Z", -70.0), ("right_shoulder", "Z", 70.0), ("left_elbow", "Y", -15.0),
+           ("right_elbow", "Y", 15.0), ("left_knee", "X", 8.0), ("right_knee", "X", 8.0))
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    iterations: tuple[int, int] = (200, 200)    # stage 1 (root, cheap: no FK over time), stage 2 (everything)
+    lr: tuple[float, float] = (0.05, 0.04)
+    sigma_px: float = 40.0                      # Geman-McClure scale of the reprojection residual
+    w_vel: float = 1e-5                         # per (m/s)^2 of joint velocity
+    w_acc: float = 2e-6                         # per (m/s^2)^2 of joint acceleration
+    w_rot_smooth: float = 1e-3                  # per squared 6D change of a rotation per frame
+    w_pose: float = 2e-3                        # squared distance of local rotations to the neutral pose
+    w_limits: float = 0.1                       # hinge joints: off-axis rotation and over-extension
+    w_scale: float = 1e-2                       # (log bone scale)^2
+    w_upright: float = 0.05                     # 1 - cos(tilt of the pelvis from vertical)
+    w_floor: float = 0.05                       # lowest foot on a common ground plane (see floor_penalty)
+    floor_tau: float = 0.05                     # metres
+    jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
+
+
+# ------------------------------------------------------------------------------------ fixed tables
+
+def neutral_pose(dtype=torch.float32) -> Tensor:
+    """(22, 3, 3) local rotations of the neutral standing pose (root identity, arms down)."""
+    R = torch.eye(3, dtype=dtype).repeat(NUM_JOINTS, 1, 1)
+    for name, axis, deg in NEUTRAL:
+        R[JOINT_NAMES.index(name)] = axis_rotation(axis, torch.tensor(math.radians(deg), dtype=dtype))
+    return R
+
+
+def _hinge_tables(dtype) -> tuple[list[int], Tensor, Tensor, Tensor]:
+    """Hinge joint ids, axes (H, 3), flex directions (H, 3), child bone directions at rest (H, 3)."""
+    ids = [JOINT_NAMES.index(n) for n, _, _ in HINGES]
+    child = [SKELETON.parents.index(j) for j in ids]   # knee -> ankle, elbow -> wrist
+    bone = torch.nn.functional.normalize(SKELETON.offsets_tensor(dtype)[child], dim=-1)
+    axes = torch.tensor([a for _, a, _ in HINGES], dtype=dtype)
+    flex = torch.tensor([f for _, _, f in HINGES], dtype=dtype)
+    return ids, axes, flex, bone
+
+
+def _torso_keypoints(fmt: KeypointFormat) -> list[int]:
+    torso = {JOINT_NAMES.index(n) for n in TORSO_JOINTS}
+    return [k for k, j in enumerate(fmt.joints) if j in torso]
+
+
+def _scales(logits: Tensor, overall: Tensor) -> Tensor:
+    """(B, 3) unconstrained, (B, 1) fixed overall -> (B, 4) scales, free ones in SCALE_RANGE."""
+    lo, hi = SCALE_RANGE
+    return torch.cat([overall, lo + (hi - lo) * torch.sigmoid(logits)], -1)
+
+
+def _scale_logits(scales: Tensor) -> Tensor:
+    """Inverse of ``_scales`` for the free part. (B, 4) -> (B, 3)."""
+    lo, hi = SCALE_RANGE
+    u = ((scales[:, 1:] - lo) / (hi - lo)).clamp(0.02, 0.98)
+    return torch.log(u / (1 - u))
+
+
+# ------------------------------------------------------------------------------------ loss terms
+
+def reprojection(markers: Tensor, kp: Tensor, cam: Camera, sigma_px: float) -> Tensor:
+    """Geman-McClure reprojection per frame. markers (B, T, K, 3) world, kp (B, T, K, 3) pixels +
+    confidence -> (B, T) confidence-weighted sum of rho((r / sigma)^2), r in focal-normalised units."""
+    uv, _ = cam.project(markers)
+    e = ((uv - kp[..., :2]) / sigma_px).square().sum(-1)                      # (B, T, K)
+    return (kp[..., 2] * e / (1 + e)).sum(-1)
+
+
+def smoothness(joints: Tensor, fps: float) -> tuple[Tensor, Tensor]:
+    """Mean squared joint velocity (m/s)^2 and acceleration (m/s^2)^2. joints (B, T, J, 3)."""
+    vel = (joints[:, 1:] - joints[:, :-1]) * fps
+    acc = (vel[:, 1:] - vel[:, :-1]) * fps
+    zero = joints.new_zeros(())
+    return (vel.square().sum(-1).mean() if vel.shape[1] else zero,
+            acc.square().sum(-1).mean() if acc.shape[1] else zero)
+
+
+def pose_penalty(local: Tensor, neutral: Tensor) -> Tensor:
+    """Mean squared Frobenius distance of non-root local rotations (..., 22, 3, 3) to ``neutral``."""
+    return (local[..., 1:, :, :] - neutral[1:]).square().sum((-1, -2)).mean()
+
+
+def hinge_penalty(local: Tensor) -> Tensor:
+    """Knees and elbows: rotation off their hinge axis, and bending the wrong way. (..., 22, 3, 3)."""
+    ids, axes, flex, bone = _hinge_tables(local.dtype)
+    R = local[..., ids, :, :]                                                  # (..., H, 3, 3)
+    off_axis = ((R @ axes[..., None])[..., 0] - axes).square().sum(-1)
+    bend = (((R @ bone[..., None])[..., 0] - bone) * flex).sum(-1)            # > 0: the natural way
+    return (off_axis + torch.relu(-bend).square() * 10).mean()
+
+
+# ------------------------------------------------------------------------------------ initialisation
+
+def _fill_nearest(x: Tensor, valid: Tensor) -> Tensor:
+    """Replace invalid frames by the nearest valid frame. x (B, T, ...), valid (B, T) bool."""
+    B, T = valid.shape
+    t = torch.arange(T, device=x.device).expand(B, T)
+    big = 10 * T
+    last = torch.where(valid, t, torch.full_like(t, -big)).cummax(1).values
+    nxt = torch.where(valid, t, torch.full_like(t, 2 * big)).flip(1).cummin(1).values.flip(1)
+    idx = torch.where(t - last <= nxt - t, last, nxt).clamp(0, T - 1)
+    idx = torch.where(valid.any(1, keepdim=True), idx, t)
+    return x.gather(1, idx.reshape(B, T, *([1] * (x.dim() - 2))).expand_as(x))
+
+
+def _running_median(x: Tensor, radius: int) -> Tensor:
+    """Median over a window of 2 * radius + 1 frames (edges replicated). (B, T) -> (B, T)."""
+    pad = torch.cat([x[:, :1].expand(-1, radius), x, x[:, -1:].expand(-1, radius)], 1)
+    return pad.unfold(1, 2 * radius + 1, 1).median(-1).values
+
+
+def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, Tensor]:
+    """Root positions from the 2D body size and the torso centre. kp (B, T, K, 3) ->
+    root (B, T, 3) gravity-view, valid (B, T) frames that had torso keypoints."""
+    from .keypoint_formats import to_canonical
+    can = to_canonical(kp, fmt)                                               # (B, T, 25, 3)
+    rest = marker_positions(rest_joints(), torch.eye(3).expand(NUM_JOINTS, 3, 3), CANONICAL).to(kp)
+    a, b = [list(s) for s in zip(*DEPTH_SEGMENTS)]
+    l2 = (can[..., a, :2] - can[..., b, :2]).norm(dim=-1)                     # (B, T, S)
+    ok = (can[..., a, 2] > 0) & (can[..., b, 2] > 0)
+    ratio = torch.where(ok, l2 / (rest[a] - rest[b]).norm(dim=-1), torch.zeros_like(l2))
+    px_per_m = ratio.amax(-1)                                                  # least foreshortened segment
+    torso = _torso_keypoints(fmt)
+    conf = kp[..., torso, 2]
+    valid = (px_per_m > 0) & (conf.sum(-1) > 0)
+    centre = (kp[..., torso, :2] * conf[..., None]).sum(-2) / conf.sum(-1, keepdim=True).clamp(min=1e-6)
+    depth = cam.focal / px_per_m.clamp(min=1e-3)
+    depth = _running_median(_fill_nearest(torch.where(valid, depth, torch.full_like(depth, 4.0)), valid), 7)
+    centre = _fill_nearest(centre, valid)
+    ray = cam.rays(centre)
+    forward = cam.R_c2w(kp.dtype)[:, 2]                                       # optical axis in the world
+    root = ray * (depth / (ray @ forward).clamp(min=1e-3))[..., None]
+    return root, valid
+
+
+# ------------------------------------------------------------------------------------ the stages
+
+def _adam(params: list[Tensor], lr: float, iters: int, closure) -> None:
+    """Adam with a cosine decay to 10 % of ``lr``; closure() returns the scalar loss."""
+    opt = torch.optim.Adam(params, lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.1 + 0.45 * (1 + math.cos(math.pi * i / max(iters, 1))))
+    for _ in range(iters):
+        opt.zero_grad(set_to_none=True)
+        closure().backward()
+        opt.step()
+        sched.step()
+
+
+def fit_root(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, local: Tensor,
+             scales: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Stage 1: per-frame root position and orientation, and the torso scale, with the body held in
+    ``local`` (B, 22, 3, 3), from the torso keypoints, tried facing four directions (the torso scale
+    is free here so that a short torso is not explained by leaning towards the camera).
+    kp (B, T, K, 3) -> root (B, T, 3), root rotation (B, T, 3, 3), scales (B, 4)."""
+    B, T, K, _ = kp.shape
+    torso = _torso_keypoints(fmt)
+    root0, _ = initial_root(kp, fmt, cam)
+    yaws = torch.arange(4, dtype=kp.dtype) * (math.pi / 2)                    # 0 = facing away from the camera
+    root = root0.repeat(4, 1, 1).clone().requires_grad_(True)                 # (4B, T, 3)
+    r6 = matrix_to_rot6d(yaw_matrix(yaws).repeat_interleave(B, 0))[:, None].expand(4 * B, T, 6)
+    r6 = r6.clone().requires_grad_(True)
+    logits = _scale_logits(scales).repeat(4, 1).requires_grad_(True)          # (4B, 3), torso used
+    obs, local4, overall = kp[:, :, torso].repeat(4, 1, 1, 1), local.repeat(4, 1, 1, 1), scales[:, :1].repeat(4, 1)
+
+    def scales4() -> Tensor:
+        s = _scales(logits, overall)
+        return torch.cat([s[:, :2], torch.ones_like(s[:, 2:])], -1)        # only the torso is free
+
+    def per_frame() -> Tensor:
+        s = scales4()
+        rel = _body_markers(local4, s, fmt)[:, None, torso]                   # (4B, 1, k, 3) around the root
+        R = rot6d_to_matrix(r6)                                               # (4B, T, 3, 3)
+        markers = root[:, :, None] + (R[:, :, None] @ rel[..., None])[..., 0]
+        return (reprojection(markers, obs, cam, cfg.sigma_px) + cfg.w_upright * (1 - R[..., 1, 1])
+                + cfg.w_scale * torch.log(s[:, 1:2]).square())
+
+    _adam([root, r6, logits], cfg.lr[0], cfg.iterations[0], lambda: per_frame().sum())
+    with torch.no_grad():
+        best = per_frame().reshape(4, B, T).argmin(0)                         # (B, T)
+        pick = lambda x: x.reshape(4, B, T, *x.shape[2:]).gather(  # noqa: E731
+            0, best[None].reshape(1, B, T, *([1] * (x.dim() - 2))).expand(1, B, T, *x.shape[2:]))[0]
+        valid = kp[:, :, torso, 2].sum(-1) > 0
+        # the torso scale of the facing direction that won the most frames
+        wins = torch.nn.functional.one_hot(best, 4).sum(1).argmax(-1)          # (B,)
+        out_scales = scales.clone()
+        out_scales[:, 1] = scales4().reshape(4, B, 4)[wins, torch.arange(B), 1]
+        return _fill_nearest(pick(root), valid), _fill_nearest(rot6d_to_matrix(pick(r6)), valid), out_scales
+
+
+def _body_markers(local: Tensor, scales: Tensor, fmt: KeypointFormat) -> Tensor:
+    """Markers of a body pose with the root at the origin. local (B, 22, 3, 3), scales (B, 4) -> (B, K, 3)."""
+    pos, glob = forward_kinematics(local.new_zeros(local.shape[0], 3), local, scaled_offsets(scales))
+    return marker_positions(pos, glob, fmt, scales[:, 0])
+
+
+def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, init: Motion) -> Tensor:
+    """Stage 1 with an initial motion: the one translation (B, 1, 3) that best places ``init`` in the
+    camera's gravity-view frame. Starts from ``init.camera_height`` when known (a world-frame motion
+    with the camera at that height), else from the 2D body size."""
+    with torch.no_grad():
+        pos, glob = init.fk()
+        markers = marker_positions(pos, glob, fmt, init.scales[:, :1].expand(-1, init.frames))
+    if init.camera_height is not None:
+        guess = init.root_pos.new_tensor([0.0, -init.camera_height, 0.0]).expand(init.batch, 1, 3)
+    else:
+        w = (kp[..., 2].sum(-1) > 0).float()[..., None]
+        guess = ((initial_root(kp, fmt, cam)[0] - init.root_pos) * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1)
+    shift = guess.clone().requires_grad_(True)
+    _adam([shift], cfg.lr[0], cfg.iterations[0],
+          lambda: reprojection(markers + shift[:, :, None], kp, cam, cfg.sigma_px).sum())
+    return shift.detach()
+
+
+def floor_penalty(joints: Tensor, ground: Tensor, clearance: Tensor, tau: float) -> Tensor:
+    """The lowest foot of each frame stands on the ground plane y = ground (Geman-McClure with scale
+    ``tau`` metres, so a frame in the air costs at most 1) and no foot goes below it.
+    joints (B, T, 22, 3), ground (B,), clearance (B, 4) -> scalar."""
+    h = joints[..., CONTACT_JOINTS, 1] - clearance[:, None] - ground[:, None, None]   # (B, T, 4)
+    e = (h.amin(-1) / tau).square()
+    return (e / (1 + e)).mean() + (torch.relu(-h) / tau).square().mean()
+
+
+def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales: Tensor, ground: Tensor,
+                  fps: float) -> Tensor:
+    """Every stage-2 term but the data and the anchor. pos (B, T, 22, 3), local (B, T, 22, 3, 3),
+    r6 (B, T, 22, 6), scales (B, 4), ground (B,) -> scalar."""
+    vel, acc = smoothness(pos, fps)
+    rot_smooth = (r6[:, 1:] - r6[:, :-1]).square().sum((-1, -2)).mean().nan_to_num()
+    return (cfg.w_vel * vel + cfg.w_acc * acc + cfg.w_rot_smooth * rot_smooth
+            + cfg.w_pose * pose_penalty(local, neutral_pose(local.dtype)) + cfg.w_limits * hinge_penalty(local)
+            + cfg.w_scale * torch.log(scales[:, 1:]).square().sum(-1).mean()
+            + cfg.w_upright * (1 - local[:, :, 0, 1, 1]).mean()
+            + cfg.w_floor * floor_penalty(pos, ground, foot_clearance(scales), cfg.floor_tau))
+
+
+def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
+            anchor: Motion | None, anchor_weight: float) -> Motion:
+    """Stage 2: everything, with the temporal terms. ``start`` gives the initial values (gravity-view)."""
+    root = start.root_pos.clone().requires_grad_(True)
+    r6 = matrix_to_rot6d(start.rot).clone().requires_grad_(True)
+    logits = _scale_logits(start.scales).requires_grad_(True)
+    ground = estimate_ground(start.fk()[0], None, start.scales).requires_grad_(True)
+    overall = start.scales[:, :1]
+    norm = kp[..., 2].sum().clamp(min=1.0)
+    target = None if anchor is None else anchor.features()[..., : ROTATIONS.stop]
+
+    def loss() -> Tensor:
+        scales = _scales(logits, overall)
+        local = rot6d_to_matrix(r6)
+        pos, glob = forward_kinematics(root, local, scaled_offsets(scales)[:, None])
+        markers = marker_positions(pos, glob, fmt, overall.expand(-1, pos.shape[1]))
+        total = (reprojection(markers, kp, cam, cfg.sigma_px).sum() / norm
+                 + _regularisers(cfg, pos, local, r6, scales, ground, fps))
+        if target is not None and anchor_weight > 0:
+            feats = torch.cat([root, matrix_to_rot6d(local).flatten(-2)], -1)
+            total = total + anchor_weight * (feats - target).square().sum(-1).mean()
+        return total
+
+    _adam([root, r6, logits, ground], cfg.lr[1], cfg.iterations[1], loss)
+    with torch.no_grad():
+        return Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts,
+                      _scales(logits, overall).detach(), fps)
+
+
+def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float,
+                        generator: torch.Generator) -> Motion:
+    B, T, _, _ = kp.shape
+    scales = torch.ones(B, 4, dtype=kp.dtype)
+    local = neutral_pose(kp.dtype).expand(B, NUM_JOINTS, 3, 3)
+    root, root_rot, scales = fit_root(kp, fmt, cam, cfg, local, scales)
+    noise = torch.randn(B, 1, NUM_JOINTS, 3, generator=generator, dtype=kp.dtype) * cfg.jitter
+    from .rotations import axis_angle_to_matrix
+    rot = (local[:, None] @ axis_angle_to_matrix(noise)).expand(B, T, NUM_JOINTS, 3, 3).clone()
+    rot[:, :, 0] = root_rot
+    return Motion(root, rot, kp.new_zeros(B, T, 4), scales, fps)
+
+
+def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = None,
+        anchor_weight: float = 0.0, generator: torch.Generator | None = None) -> Motion:
+    """Fit the skeleton to a ``Keypoints`` track set (P persons). Returns a world-frame Motion
+    (batch = persons, ground at y = 0, the camera at height -ground) with contacts from foot height
+    and speed. ``init``: an initial world-frame motion (B = P) to start from and, with
+    ``anchor_weight`` > 0, stay close to (features distance). Same inputs and generator, same output."""
+    generator = generator or torch.Generator().manual_seed(0)
+    fmt = load_format(kp.format)
+    fps = float(kp.fps or 30.0)
+    obs = kp.data.float()
+    if init is None:
+        start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps, generator), None
+    else:
+        init = init.detach()
+        shift = fit_offset(obs, fmt, cam, cfg, init)
+        scales = init.scales.float().clone()
+        scales[:, 1:] = scales[:, 1:].clamp(*SCALE_RANGE)
+        start = replace(init, root_pos=init.root_pos.float() + shift, rot=init.rot.float(), scales=scales, fps=fps)
+        anchor = start
+    gv = fit_all(obs, fmt, cam, cfg, fps, start, anchor, anchor_weight)
+    return place_on_ground(gv)
+
+
+def place_on_ground(gv: Motion) -> Motion:
+    """Gravity-view motion -> world motion with ground at 0 and contacts from its feet."""
+    joints = gv.fk()[0]
+    ground = estimate_ground(joints, None, gv.scales)
+    contacts = motion_contacts(joints - _up(ground), gv.scales, gv.fps)
+    ground = estimate_ground(joints, contacts, gv.scales)
+    return replace(to_world(gv, ground), contacts=motion_contacts(joints - _up(ground), gv.scales, gv.fps))
+
+
+def _up(y: Tensor) -> Tensor:
+    """(B,) heights -> (B, 1, 1, 3) vertical offsets."""
+    out = y.new_zeros(y.shape[0], 1, 1, 3)
+    out[..., 1] = y[:, None, None]
+    return out

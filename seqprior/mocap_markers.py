@@ -1,0 +1,96 @@
+"""Ground-truth keypoints from a source mocap skeleton (CMU-style BVH joint names).
+
+The benchmark's 2D comes from the source skeleton's own joints, not from our retargeted skeleton,
+so the body differs from ours as a real person's would. Each keypoint of a format is its anchor
+(the source joint it rides on, or the mean of several: the OpenPose neck is the midpoint of the
+shoulders, the hips are placed from the hip joints) plus its offset from that anchor in our rest
+pose, turned by the frame of the joint it rides on. The joint-to-source table and the anchors are
+``seqprior.examples``' (shared, not copied). Frames come from the source's global rotations when
+given (CMU's zero pose is a T-pose facing +Z like ours, so rest-frame offsets apply as they are),
+else from positions: two bone directions per joint, matched to the same directions in our rest pose.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .examples import ANCHORS, CMU_JOINTS, LIMB_JOINTS
+from .keypoint_formats import CANONICAL, load_format, marker_positions
+from .skeleton import JOINT_NAMES, NUM_JOINTS, rest_joints
+
+FEET = ("left_ankle", "left_foot", "right_ankle", "right_foot")   # the contact joints, in contact order
+# our joint -> the two directions (from, to joints) that define its frame when only positions are known
+FRAME_AXES = {
+    "head": (("neck", "head"), ("right_shoulder", "left_shoulder")),
+    "neck": (("pelvis", "neck"), ("right_shoulder", "left_shoulder")),
+    "left_ankle": (("left_ankle", "left_foot"), ("right_hip", "left_hip")),
+    "left_foot": (("left_ankle", "left_foot"), ("right_hip", "left_hip")),
+    "right_ankle": (("right_ankle", "right_foot"), ("right_hip", "left_hip")),
+    "right_foot": (("right_ankle", "right_foot"), ("right_hip", "left_hip")),
+}
+TORSO_AXES = (("pelvis", "neck"), ("right_hip", "left_hip"))            # every other joint
+
+
+def _source_index(names: list[str], ours: str) -> int:
+    src = CMU_JOINTS.get(ours)
+    if src not in names:
+        raise ValueError(f"mocap_markers.py: source skeleton has no joint {src!r} (for our {ours!r})")
+    return names.index(src)
+
+
+def source_joints(pos: Tensor, names: list[str], joints: tuple[str, ...]) -> Tensor:
+    """Source positions of our named joints. pos (F, Jb, 3) -> (F, len(joints), 3)."""
+    return pos[:, [_source_index(names, j) for j in joints]]
+
+
+def source_limb_joints(pos: Tensor, names: list[str]) -> Tensor:
+    """The 12 limb joints (``examples.LIMB_JOINTS`` order: hips, knees, ankles, shoulders, elbows,
+    wrists, left then right). pos (F, Jb, 3) -> (F, 12, 3)."""
+    return source_joints(pos, names, LIMB_JOINTS)
+
+
+def source_feet(pos: Tensor, names: list[str]) -> Tensor:
+    """Ankles and toes in contact order (left ankle, left foot, right ankle, right foot). -> (F, 4, 3)."""
+    return source_joints(pos, names, FEET)
+
+
+def _frame(a: Tensor, b: Tensor) -> Tensor:
+    """Orthonormal frame, first axis along a, second in the (a, b) plane. (..., 3) x2 -> (..., 3, 3)."""
+    e1 = torch.nn.functional.normalize(a, dim=-1)
+    e2 = torch.nn.functional.normalize(b - (b * e1).sum(-1, keepdim=True) * e1, dim=-1)
+    return torch.stack([e1, e2, torch.linalg.cross(e1, e2)], -1)
+
+
+def frames_from_positions(pos: Tensor, names: list[str], joint: str) -> Tensor:
+    """Global rotation of our ``joint`` estimated from source positions: the rotation taking its two
+    frame directions in our rest pose to the same directions in the source. -> (F, 3, 3)."""
+    (a0, a1), (b0, b1) = FRAME_AXES.get(joint, TORSO_AXES)
+    rest = rest_joints().to(pos.dtype)
+    p = lambda n: pos[:, _source_index(names, n)]  # noqa: E731
+    r = lambda n: rest[JOINT_NAMES.index(n)]      # noqa: E731
+    cur = _frame(p(a1) - p(a0), p(b1) - p(b0))
+    ref = _frame(r(a1) - r(a0), r(b1) - r(b0))
+    return cur @ ref.T
+
+
+def source_keypoints(pos: Tensor, names: list[str], fmt_name: str = "body25",
+                     glob: Tensor | None = None) -> Tensor:
+    """3D virtual markers of a format from a source skeleton.
+
+    pos: (F, Jb, 3) source joint positions (metres, Y up); names: the source joint names;
+    glob: optional (F, Jb, 3, 3) source global rotations (``bvh.bvh_forward_kinematics``).
+    Returns (F, K, 3) for the format's K keypoints.
+    """
+    fmt = load_format(fmt_name)
+    rest = rest_joints().to(pos.dtype)
+    rest_markers = marker_positions(rest, torch.eye(3, dtype=pos.dtype).expand(NUM_JOINTS, 3, 3), fmt)
+    out = []
+    for k, j in enumerate(fmt.joints):
+        ours = JOINT_NAMES[j]
+        slot = fmt.slots[k]
+        anchors = ANCHORS.get(CANONICAL.names[slot], (ours,)) if slot >= 0 else (ours,)
+        offset = rest_markers[k] - rest[[JOINT_NAMES.index(a) for a in anchors]].mean(0)
+        base = source_joints(pos, names, anchors).mean(1)
+        R = frames_from_positions(pos, names, ours) if glob is None else glob[:, _source_index(names, ours)]
+        out.append(base + (R.to(pos.dtype) @ offset[:, None])[..., 0])
+    return torch.stack(out, 1)
