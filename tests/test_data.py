@@ -152,8 +152,8 @@ def test_validation_differs_from_training():
     assert not torch.allclose(val["synthetic"][0].x0, train.x0)
 
 
-def test_worker_batches_match_sequential_and_resume():
-    cfg = DataConfig(frames=16, batch_size=4)
+def test_worker_batches_match_sequential_and_resume(bvh_dir):
+    cfg = DataConfig(frames=16, batch_size=4, bvh_dir=bvh_dir, synthetic_fraction=0.0)   # cheap windows
     seq = TrainingData(cfg, seed=9)
     expect = [seq.batch().x0 for _ in range(3)]
     data = TrainingData(cfg, seed=9)
@@ -166,3 +166,11 @@ def test_worker_batches_match_sequential_and_resume():
     resumed.set_state(state)
     assert torch.equal(resumed.batch().x0, expect[2])
     assert torch.equal(next(TrainingData(cfg, seed=9).batches(workers=0)).x0, expect[0])
+
+
+def test_synthetic_pool_batches():
+    cfg = DataConfig(frames=16, batch_size=4, synthetic_pool=6)
+    a, b = TrainingData(cfg, seed=2), TrainingData(cfg, seed=2)
+    x = a.batch()
+    check_batch(x, 4, 16)
+    assert x.synthetic.all() and torch.equal(x.x0, b.batch().x0)
