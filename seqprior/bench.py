@@ -171,9 +171,9 @@ def _rss_mb() -> float:
 def evaluate_case(method: Method, case: Case) -> dict:
     """Run ``method`` on one case and score it against the ground truth. Returns a flat dict of
     metrics (mm, m/s, seconds per second of motion; NaN where a metric does not apply)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     motion = method(case.kp, case.clip.cam)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     joints = motion[0].fk()[0][0].detach().double()                          # (T, 22, 3) world
     T = case.kp.frames
     finite = torch.isfinite(joints).all(-1).all(-1)
@@ -182,7 +182,8 @@ def evaluate_case(method: Method, case: Case) -> dict:
     hidden = case.hidden[finite].numpy()
     ok = int(finite.sum())
     res = {"clip": case.clip.name, "scenario": case.scenario, "frames": T, "failed_frames": T - ok,
-           "sec_per_sec": wall / (T / case.clip.fps), "wall_s": wall, "peak_rss_mb": _rss_mb()}
+           "sec_per_sec": wall / (T / case.clip.fps), "cpu_sec_per_sec": cpu / (T / case.clip.fps),
+           "wall_s": wall, "peak_rss_mb": _rss_mb()}
     if ok < 3:
         return {**res, **{k: float("nan") for k in ("pa_mpjpe", "hidden_mpjpe", "wa_mpjpe", "accel",
                                                      "foot_skating", "penetration")}}
@@ -226,7 +227,8 @@ def prior_methods(checkpoint: str | None, steps_list: list[int]) -> dict[str, Me
 
 COLUMNS = (("pa_mpjpe", "PA-MPJPE mm"), ("hidden_mpjpe", "hidden mm"), ("wa_mpjpe", "WA-MPJPE mm"),
            ("accel", "accel mm/f2"), ("foot_skating", "skate m/s"), ("penetration", "penetr. mm"),
-           ("failed_frames", "failed fr"), ("sec_per_sec", "s per s"), ("peak_rss_mb", "peak RSS MB"))
+           ("failed_frames", "failed fr"), ("sec_per_sec", "s per s"), ("cpu_sec_per_sec", "CPU s per s"),
+           ("peak_rss_mb", "peak RSS MB"))
 
 
 def summarize(rows: list[dict]) -> list[dict]:
@@ -263,11 +265,11 @@ def scaling_run(methods: dict[str, Method], clip: Clip, lengths: list[float], se
                     clip.cam, clip.ground_y, clip.fps)
         case = make_case(long, "clean", seed)
         for name, m in methods.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             m(case.kp, case.clip.cam)
-            wall = time.perf_counter() - t0
-            print(f"  scaling {name:>10} {seconds:6.0f} s clip: {wall:7.1f} s", flush=True)
-            out.append({"method": name, "seconds": seconds, "wall_s": wall, "peak_rss_mb": _rss_mb()})
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            print(f"  scaling {name:>10} {seconds:6.0f} s clip: {wall:7.1f} s wall, {cpu:7.1f} s CPU", flush=True)
+            out.append({"method": name, "seconds": seconds, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": _rss_mb()})
     return out
 
 
@@ -304,6 +306,7 @@ def build_clips(args, gen: torch.Generator) -> list[Clip]:
         wanted = args.clips.split(",")
         files = [f for f in files if any(w in f.stem for w in wanted)]
     for f in files[:2] if args.quick else files:
+        print(f"bench: loading {f.name}", flush=True)
         try:
             clips.append(bvh_clip(f, args.max_seconds, gen))
         except (BVHError, ValueError) as e:
@@ -332,6 +335,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--scaling", default="10,40,160", help="clip lengths (s) of the scaling run; '' to skip")
     ap.add_argument("--out", default="bench_out")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--quick", action="store_true", help="smoke test: 2 clips, clean only, no scaling")
     args = ap.parse_args(argv)
     if args.quick:
@@ -347,6 +351,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     gen = torch.Generator().manual_seed(args.seed)
     wanted = args.methods.split(",")
     methods: dict[str, Method] = {}
@@ -367,7 +373,8 @@ def main(argv: list[str] | None = None) -> int:
                 r = {"method": name, **evaluate_case(m, case)}
                 rows.append(r)
                 print(f"[{ci + 1}/{len(clips)}] {clip.name:>16} {sc:>14} {name:>9}: PA {r['pa_mpjpe']:6.1f} mm  "
-                      f"hidden {r['hidden_mpjpe']:6.1f}  WA {r['wa_mpjpe']:6.1f}  {r['sec_per_sec']:5.2f} s/s", flush=True)
+                      f"hidden {r['hidden_mpjpe']:6.1f}  WA {r['wa_mpjpe']:6.1f}  {r['sec_per_sec']:5.2f} s/s "
+                      f"({r['cpu_sec_per_sec']:.2f} CPU s/s)", flush=True)
     lengths = [float(s) for s in args.scaling.split(",") if s]
     scaling = scaling_run(methods, clips[-1], lengths, args.seed) if lengths else []
     summary = summarize(rows)
@@ -377,9 +384,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"summary": summary, "cases": rows, "scaling": scaling,
                                                   "args": vars(args)}, indent=1, default=float))
-    scal = "\n".join(f"| {r['method']} | {r['seconds']:g} | {r['wall_s']:.1f} |" for r in scaling)
+    scal = "\n".join(f"| {r['method']} | {r['seconds']:g} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} |" for r in scaling)
     (out / "results.md").write_text(f"# seqprior benchmark\n\n{table}\n\n" + (
-        f"## Scaling\n\n| method | clip s | wall s |\n|---|---|---|\n{scal}\n" if scaling else ""))
+        f"## Scaling\n\n| method | clip s | wall s | CPU s |\n|---|---|---|---|\n{scal}\n" if scaling else ""))
     write_plots(out, summary, scaling)
     print(f"wrote {out}/results.json, results.md, plots")
     return 0

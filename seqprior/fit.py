@@ -21,9 +21,9 @@ from torch import Tensor
 
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
-from .keypoint_formats import CANONICAL, KeypointFormat, load_format, marker_positions
-from .motion import ROTATIONS, ROOT_POS, Motion
-from .rotations import axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
+from .keypoint_formats import CANONICAL, KeypointFormat, load_format, marker_positions, to_canonical
+from .motion import ROTATIONS, Motion
+from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
 SCALE_RANGE = (0.6, 1.3)   # free bone scales (torso, arms, legs); CMU torsos retarget to ~0.7
@@ -150,7 +150,6 @@ def _running_median(x: Tensor, radius: int) -> Tensor:
 def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, Tensor]:
     """Root positions from the 2D body size and the torso centre. kp (B, T, K, 3) ->
     root (B, T, 3) gravity-view, valid (B, T) frames that had torso keypoints."""
-    from .keypoint_formats import to_canonical
     can = to_canonical(kp, fmt)                                               # (B, T, 25, 3)
     rest = marker_positions(rest_joints(), torch.eye(3).expand(NUM_JOINTS, 3, 3), CANONICAL).to(kp)
     a, b = [list(s) for s in zip(*DEPTH_SEGMENTS)]
@@ -307,7 +306,6 @@ def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitCo
     local = neutral_pose(kp.dtype).expand(B, NUM_JOINTS, 3, 3)
     root, root_rot, scales = fit_root(kp, fmt, cam, cfg, local, scales)
     noise = torch.randn(B, 1, NUM_JOINTS, 3, generator=generator, dtype=kp.dtype) * cfg.jitter
-    from .rotations import axis_angle_to_matrix
     rot = (local[:, None] @ axis_angle_to_matrix(noise)).expand(B, T, NUM_JOINTS, 3, 3).clone()
     rot[:, :, 0] = root_rot
     return Motion(root, rot, kp.new_zeros(B, T, 4), scales, fps)

@@ -108,3 +108,31 @@ def test_ground_estimate_and_contacts():
     assert torch.allclose(estimate_ground(joints, contacts), ground, atol=0.03)
     q = masked_quantile(torch.tensor([[1.0, 5.0, 3.0]]), torch.tensor([[True, False, True]]), 1.0)
     assert q.item() == 3.0
+
+
+def test_evaluate_case_scores_a_perfect_method():
+    from dataclasses import replace
+
+    from seqprior import bench
+    from seqprior.camera import Camera
+    from seqprior.ground import CONTACT_JOINTS
+    from seqprior.motion import Motion
+    from seqprior.rotations import yaw_matrix
+
+    T = 12
+    rot = torch.eye(3).repeat(1, T, 22, 1, 1)
+    rot[:, :, 0] = yaw_matrix(torch.linspace(0, 0.5, T))
+    root = torch.stack([torch.linspace(0, 0.3, T), torch.full((T,), 0.93), torch.zeros(T)], -1)[None]
+    world = Motion(root, rot, torch.ones(1, T, 4))
+    pos = world.fk()[0][0]
+    cam = Camera.from_image(1920, 1080, 2400.0)
+    gv = pos + torch.tensor([0.0, -1.3, 5.0])                   # camera 1.3 m up, 5 m back
+    clip = bench.Clip("toy", gv[:, :1].expand(T, 25, 3), gv[:, bench.LIMB_IDS],
+                      gv[:, CONTACT_JOINTS], cam, -1.3)
+    case = bench.make_case(clip, "legs_hidden", 0)
+    rows = bench.evaluate_case(lambda kp, c: replace(world), case)
+    assert rows["pa_mpjpe"] < 1e-3 and rows["wa_mpjpe"] < 1e-3 and rows["hidden_mpjpe"] < 1e-3
+    assert rows["failed_frames"] == 0 and rows["sec_per_sec"] >= 0
+    broken = Motion(root.clone(), rot.clone(), torch.ones(1, T, 4))
+    broken.root_pos[0, 3] = float("nan")
+    assert bench.evaluate_case(lambda kp, c: broken, case)["failed_frames"] == 1
