@@ -14,7 +14,7 @@ from .skeleton import SKELETON, forward_kinematics, scaled_offsets
 @dataclass(frozen=True)
 class LossWeights:
     features: float = 1.0      # normalised feature MSE
-    joints: float = 20.0       # FK joint positions (squared m)
+    joints: float = 20.0       # FK joint positions relative to the root (squared m)
     velocity: float = 200.0    # FK joint velocities (squared m / frame)
     rays: float = 200.0        # direction of each canonical marker from the camera (reprojection)
     contact: float = 200.0     # a foot in contact does not slide (squared m / frame)
@@ -43,7 +43,8 @@ def geometry_losses(pred: Tensor, target: Tensor, scales: Tensor, frame_weight: 
     t_pos, t_glob, t_contact = fk_features(target, scales)
     w = torch.ones(pred.shape[0], device=pred.device) if frame_weight is None else frame_weight
     per = lambda v: (v.flatten(1).mean(1) * w).mean()  # noqa: E731  per-sample mean, then weighted
-    out = {"joints": per((p_pos - t_pos).square().sum(-1))}
+    rel = lambda x: x - x[:, :, :1]  # noqa: E731  root-relative: depth is ambiguous, the pose is not
+    out = {"joints": per((rel(p_pos) - rel(t_pos)).square().sum(-1))}
     out["velocity"] = per(((p_pos[:, 1:] - p_pos[:, :-1]) - (t_pos[:, 1:] - t_pos[:, :-1])).square().sum(-1))
     out["rays"] = per((marker_directions(p_pos, p_glob) - marker_directions(t_pos, t_glob)).square().sum(-1))
     feet = list(SKELETON.contact_joints)
