@@ -175,7 +175,7 @@ class Trainer:
                 self.opt.step()
                 self._update_ema()
                 self.step += 1
-                last_loss = float(loss)
+                last_loss = float(loss.detach())
                 self.history["step"].append(self.step)
                 self.history["loss"].append(last_loss)
                 bar.update(1, loss=last_loss, s_per_step=time.time() - t0)
