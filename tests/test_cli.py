@@ -1,0 +1,85 @@
+"""seqprior-infer end to end: every output kind, the USD contract read back through UsdSkel, and bad
+input (one line, exit 2, no output file)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from infer.cli import main
+from seqprior.keypoints import write_openpose_folder
+from seqprior.prior import DEFAULT_CHECKPOINT
+from seqprior.skeleton import JOINT_NAMES
+from seqprior.usd_export import read_usd_joint_names, read_usd_joints
+from test_prior import _keypoints
+
+
+@pytest.fixture()
+def openpose_dir(tmp_path):
+    kp, cam = _keypoints(20)
+    kp.data[:, 7:9] = 0                                   # two frames without detection
+    folder = tmp_path / "clip"
+    write_openpose_folder(folder, kp, {"width": cam.width, "height": cam.height, "focal": cam.focal})
+    return folder
+
+
+def test_usd_and_npz_outputs_agree(openpose_dir, tmp_path, tiny_checkpoint):
+    usd, npz = tmp_path / "out.usda", tmp_path / "out.npz"
+    args = ["--checkpoint", str(tiny_checkpoint), "--steps", "2", "--device", "cpu"]
+    assert main([str(openpose_dir), "-o", str(usd), *args]) == 0
+    assert main([str(openpose_dir), "-o", str(npz), *args]) == 0
+    joints = read_usd_joints(usd)
+    assert joints.shape == (1, 20, 22, 3) and np.isfinite(joints).all()
+    assert [n.split("/")[-1] for n in read_usd_joint_names(usd)] == list(JOINT_NAMES)
+    saved = np.load(npz)
+    assert np.allclose(saved["joints"], joints, atol=1e-4)          # same seed: same motion
+    from pxr import Usd, UsdGeom
+    stage = Usd.Stage.Open(str(usd))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetTimeCodesPerSecond() == 30 and stage.GetEndTimeCode() == 19
+    assert stage.GetPrimAtPath("/World/Camera").IsA(UsdGeom.Camera)
+
+
+def test_fit_method_and_preview(openpose_dir, tmp_path):
+    out, png = tmp_path / "fit.json", tmp_path / "preview.png"
+    assert main([str(openpose_dir), "-o", str(out), "--method", "fit", "--preview", str(png)]) == 0
+    doc = json.loads(out.read_text())
+    assert np.asarray(doc["joints"]).shape == (1, 20, 22, 3)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps"])
+def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint):
+    inp, out = openpose_dir, tmp_path / "out.usda"
+    extra = []
+    if problem == "missing":
+        inp = tmp_path / "nope"
+    elif problem == "empty":
+        inp = tmp_path / "empty"
+        inp.mkdir()
+    elif problem == "truncated":
+        f = sorted(inp.glob("*_keypoints.json"))[3]
+        f.write_text(f.read_text()[:40])
+    elif problem == "bad_suffix":
+        out = tmp_path / "out.txt"
+    elif problem == "no_size":
+        (inp / "camera.json").unlink()
+    elif problem == "bad_steps":
+        extra = ["--steps", "0"]
+    code = main([str(inp), "-o", str(out), "--checkpoint", str(tiny_checkpoint), *extra])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
+    assert not out.exists() and not list(tmp_path.glob(".*tmp*"))
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no shipped checkpoint")
+def test_main_job_on_shipped_example(tmp_path):
+    from seqprior.skeleton import ASSETS
+    example = ASSETS / "examples" / "walk_legs_hidden"
+    out = tmp_path / "walk.usda"
+    assert main([str(example), "-o", str(out), "--device", "cpu"]) == 0
+    joints = read_usd_joints(out)
+    gt = np.load(example / "ground_truth.npz")
+    assert joints.shape[:2] == (1, gt["joints"].shape[0])
+    feet = joints[0][:, [7, 8, 10, 11], 1]
+    assert feet.min() > -0.05                              # ground at y = 0, nothing far below it

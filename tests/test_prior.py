@@ -1,0 +1,54 @@
+"""The Prior API: deterministic sampling, inpainting keeps what is known, reconstruction of any length."""
+import torch
+
+from seqprior import Camera, Prior
+from seqprior.keypoints import Keypoints
+from seqprior.observations import CameraBatch, project_markers
+from seqprior.keypoint_formats import load_format
+from seqprior.synthetic import SyntheticConfig, generate
+
+
+def test_sample_is_deterministic_and_spans_windows(tiny_checkpoint):
+    prior = Prior.load(tiny_checkpoint)
+    a = prior.sample(frames=40, n=2, seed=0, steps=3)    # 40 frames > the tiny 16-frame window
+    b = prior.sample(frames=40, n=2, seed=0, steps=3)
+    c = prior.sample(frames=40, n=2, seed=1, steps=3)
+    assert a.joint_positions().shape == (2, 40, 22, 3)
+    assert torch.equal(a.features(), b.features()) and not torch.equal(a.features(), c.features())
+    assert torch.isfinite(a.features()).all()
+
+
+def test_inpaint_keeps_known_frames_and_joints(tiny_checkpoint):
+    prior = Prior.load(tiny_checkpoint)
+    motion = generate(1, SyntheticConfig(frames=30), torch.Generator().manual_seed(0))[0]
+    known = torch.zeros(30, dtype=torch.bool)
+    known[:5] = known[-5:] = True
+    out = prior.inpaint(motion, known, seed=0, steps=3)
+    assert torch.allclose(out.joint_positions()[known], motion.joint_positions()[known], atol=1e-4)
+    joints = torch.zeros(30, 22, dtype=torch.bool)
+    joints[:, 0] = True                                   # pin the root trajectory and orientation
+    out = prior.inpaint(motion, joints, seed=0, steps=3)
+    assert torch.allclose(out.root_pos, motion.root_pos, atol=1e-5)
+
+
+def _keypoints(frames: int, persons: int = 1):
+    motion = generate(persons, SyntheticConfig(frames=max(frames, 16)), torch.Generator().manual_seed(1))[0]
+    motion = motion[:] if frames >= 16 else type(motion)(motion.root_pos[:, :frames], motion.rot[:, :frames],
+                                                         motion.contacts[:, :frames], motion.scales, motion.fps)
+    cam = Camera.from_image(1280, 720, focal=1000)
+    shift = torch.tensor([0.0, -1.3, 5.0])                # camera 1.3 m up, 5 m back
+    gv = type(motion)(motion.root_pos - motion.root_pos.mean(1, keepdim=True) * torch.tensor([1, 0, 1.0]) + shift,
+                      motion.rot, motion.contacts, motion.scales, motion.fps)
+    kp = project_markers(gv, CameraBatch.from_cameras([cam] * persons), load_format("body25"))
+    return Keypoints(kp.float(), "body25", 30.0, 1280, 720, "test"), cam
+
+
+def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint):
+    prior = Prior.load(tiny_checkpoint)
+    for frames in (1, 37):
+        kp, cam = _keypoints(frames, persons=2)
+        kp.data[:, frames // 2] = 0                       # a frame without detection
+        out = prior.reconstruct(kp, cam, steps=2, seed=0)
+        assert out.batch == 2 and out.frames == frames
+        assert torch.isfinite(out.joint_positions()).all()
+        assert out.camera_height is not None and out.camera_height > 0
