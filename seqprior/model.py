@@ -1,8 +1,8 @@
 """The denoiser: a DiT-style transformer over a motion window.
 
 Tokens are patches of ``patch`` consecutive frames. Per frame the input is the noisy motion
-features, the 2D condition (gravity-view rays of the 25 canonical keypoints times their visibility,
-plus the visibility) and the known-3D condition (known feature values times their mask, plus the
+features, the 2D condition (gravity-view rays of the 25 canonical keypoints with their visibility,
+as a normalised 2D pose plus its position and size, see ``ray_features``) and the known-3D condition (known feature values times their mask, plus the
 mask). Diffusion time enters through adaLN-Zero modulation in every block. Output: the clean window.
 """
 from __future__ import annotations
@@ -33,6 +33,26 @@ class ModelConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def ray_features(rays: Tensor, vis: Tensor, eps: float = 1e-3) -> Tensor:
+    """The 2D condition as a normalised 2D pose plus where and how big it is, per frame.
+
+    Rays are mapped to the gravity-view image plane (x/z, y/z); per frame the visible keypoints are
+    centred on their confidence-weighted centroid and divided by their RMS spread, so the pose does not
+    depend on where the person stands; centroid and log spread (which carries the depth) come as extra
+    inputs. rays (B, T, K, 3), vis (B, T, K) -> (B, T, 3K + 4). Frames with nothing visible give zeros.
+    """
+    w = vis.clamp(0, 1)
+    ab = rays[..., :2] / rays[..., 2:].clamp(min=eps)                               # (B, T, K, 2)
+    n = w.sum(-1, keepdim=True)                                                     # (B, T, 1)
+    has = (n > 0).to(rays.dtype)
+    c = (w[..., None] * ab).sum(-2) / n.clamp(min=eps)                              # (B, T, 2)
+    d2 = (w * (ab - c[..., None, :]).square().sum(-1)).sum(-1, keepdim=True) / n.clamp(min=eps)
+    spread = d2.clamp(min=eps ** 2).sqrt()                                          # (B, T, 1)
+    pose = (ab - c[..., None, :]) / spread[..., None] * (w > 0)[..., None]          # (B, T, K, 2)
+    frame = torch.cat([c, spread.log(), has], -1) * has                             # (B, T, 4)
+    return torch.cat([pose.flatten(-2), w, frame], -1)
 
 
 def timestep_embedding(t: Tensor, dim: int, max_period: float = 10000.0) -> Tensor:
@@ -77,7 +97,7 @@ class Denoiser(nn.Module):
             raise ValueError(f"frames {cfg.frames} must be a multiple of patch {cfg.patch}")
         self.cfg = cfg
         D, K, P, C = cfg.feature_dim, cfg.keypoints, cfg.patch, cfg.width
-        per_frame = D + K * 4 + 2 * D          # noisy x | rays*vis, vis | known*mask, mask
+        per_frame = D + K * 3 + 4 + 2 * D      # noisy x | normalised 2D pose, vis, frame | known*mask, mask
         self.embed = nn.Linear(per_frame * P, C)
         self.pos = nn.Parameter(torch.zeros(1, cfg.frames // P, C))
         self.t_embed = nn.Sequential(nn.Linear(C, C), nn.SiLU(), nn.Linear(C, C))
@@ -110,8 +130,7 @@ class Denoiser(nn.Module):
         known (B, T, D) normalised known values, known_mask (B, T, D) -> x0 estimate (B, T, D)."""
         B, T, D = x.shape
         P = self.cfg.patch
-        kp = torch.cat([rays * vis[..., None], vis[..., None]], dim=-1).flatten(-2)      # (B, T, 4K)
-        h = torch.cat([x, kp, known * known_mask, known_mask], dim=-1)                  # (B, T, F)
+        h = torch.cat([x, ray_features(rays, vis), known * known_mask, known_mask], dim=-1)  # (B, T, F)
         h = self.embed(rearrange(h, "b (n p) f -> b n (p f)", p=P)) + self.pos[:, : T // P]  # (B, N, C)
         c = self.t_embed(timestep_embedding(t, self.cfg.width))                         # (B, C)
         for blk in self.blocks:

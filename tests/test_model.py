@@ -34,3 +34,20 @@ def test_shorter_window_and_conditions_matter():
     a = model(x, t, rays, vis, known, mask)
     b = model(x, t, rays, vis * 0, known, mask)
     assert a.shape == (2, 8, cfg.feature_dim) and not torch.allclose(a, b)
+
+
+def test_ray_features_separate_pose_from_position_and_size():
+    from seqprior.model import ray_features
+    g = torch.Generator().manual_seed(0)
+    ab = torch.randn(1, 4, 25, 2, generator=g) * 0.05
+    vis = (torch.rand(1, 4, 25, generator=g) > 0.3).float()
+
+    def rays(plane):
+        return torch.nn.functional.normalize(torch.cat([plane, torch.ones_like(plane[..., :1])], -1), dim=-1)
+    base = ray_features(rays(ab), vis)
+    moved = ray_features(rays(ab * 0.5 + torch.tensor([0.1, -0.05])), vis)   # further away, elsewhere
+    K = 25
+    assert torch.allclose(base[..., :3 * K], moved[..., :3 * K], atol=1e-4)   # same normalised pose
+    assert torch.allclose(moved[..., -2] - base[..., -2], torch.full((1, 4), torch.log(torch.tensor(0.5))), atol=1e-4)
+    empty = ray_features(rays(ab), torch.zeros_like(vis))
+    assert torch.count_nonzero(empty) == 0
