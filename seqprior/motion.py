@@ -114,22 +114,41 @@ class Motion:
         write_usd(path, self, camera=camera, names=names)
 
 
+MIN_DEPTH = 0.1  # m: the root is kept in front of the camera in the model's space
+
+
+def root_to_model(x: Tensor) -> Tensor:
+    """Features -> the model's space, where the root position is (x/z, y/z, log z): where the pelvis
+    is seen and how far away, which the 2D determines almost additively. (..., D) -> (..., D)."""
+    root = x[..., ROOT_POS]
+    z = root[..., 2:].clamp(min=MIN_DEPTH)
+    return torch.cat([root[..., :2] / z, z.log(), x[..., ROOT_POS.stop:]], -1)
+
+
+def root_from_model(y: Tensor) -> Tensor:
+    """Inverse of ``root_to_model``. (..., D) -> (..., D)."""
+    z = y[..., 2:3].exp()
+    return torch.cat([y[..., :2] * z, z, y[..., ROOT_POS.stop:]], -1)
+
+
 @dataclass(frozen=True)
 class FeatureStats:
-    """Per-feature normalisation. mean, std: (D,)."""
+    """Per-feature normalisation of the model's space (``root_to_model``). mean, std: (D,)."""
     mean: Tensor
     std: Tensor
 
     def normalize(self, x: Tensor) -> Tensor:
-        return (x - self.mean.to(x)) / self.std.to(x)
+        """World features (..., D) -> normalised model space (..., D)."""
+        return (root_to_model(x) - self.mean.to(x)) / self.std.to(x)
 
     def denormalize(self, x: Tensor) -> Tensor:
-        return x * self.std.to(x) + self.mean.to(x)
+        """Normalised model space (..., D) -> world features (..., D)."""
+        return root_from_model(x * self.std.to(x) + self.mean.to(x))
 
     @classmethod
     def from_data(cls, x: Tensor, min_std: float = 0.02) -> "FeatureStats":
-        """x: (N, T, D) -> stats over N and T; std floored so rarely-moving features are not blown up."""
-        flat = x.reshape(-1, x.shape[-1]).double()
+        """x: (N, T, D) world features -> stats over N and T; std floored so rarely-moving features are not blown up."""
+        flat = root_to_model(x).reshape(-1, x.shape[-1]).double()
         return cls(flat.mean(0).float(), flat.std(0).clamp(min=min_std).float())
 
     def state_dict(self) -> dict:
