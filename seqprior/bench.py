@@ -231,12 +231,31 @@ COLUMNS = (("pa_mpjpe", "PA-MPJPE mm"), ("hidden_mpjpe", "hidden mm"), ("wa_mpjp
            ("peak_rss_mb", "peak RSS MB"))
 
 
+SPLITS = ("held-out", "trained-on", "synthetic")
+
+
+def clip_split(name: str, holdout: set[str]) -> str:
+    """Which part of the data a clip is to the prior: its training data, held out, or synthetic."""
+    return "synthetic" if name.startswith("synthetic") else "held-out" if name in holdout else "trained-on"
+
+
+def checkpoint_holdout(checkpoint: str | None) -> set[str]:
+    """The BVH clips the checkpoint's training held out (its config says), or none."""
+    from .checkpoint import CheckpointError, load_checkpoint
+    from .prior import DEFAULT_CHECKPOINT
+    try:
+        return set(load_checkpoint(checkpoint or DEFAULT_CHECKPOINT)["config"]["data"].get("holdout", ()))
+    except (CheckpointError, KeyError):
+        return set()
+
+
 def summarize(rows: list[dict]) -> list[dict]:
-    """Mean of every metric per (scenario, method), NaNs ignored; failed frames summed."""
+    """Mean of every metric per (split, scenario, method), NaNs ignored; failed frames summed."""
     out = []
-    for key in sorted({(r["scenario"], r["method"]) for r in rows}, key=lambda k: (SCENARIOS.index(k[0]), k[1])):
-        group = [r for r in rows if (r["scenario"], r["method"]) == key]
-        agg = {"scenario": key[0], "method": key[1], "cases": len(group)}
+    keys = {(r["split"], r["scenario"], r["method"]) for r in rows}
+    for key in sorted(keys, key=lambda k: (SPLITS.index(k[0]), SCENARIOS.index(k[1]), k[2])):
+        group = [r for r in rows if (r["split"], r["scenario"], r["method"]) == key]
+        agg = {"split": key[0], "scenario": key[1], "method": key[2], "cases": len(group)}
         for col, _ in COLUMNS:
             vals = np.array([r[col] for r in group], dtype=np.float64)
             agg[col] = float(vals.sum()) if col == "failed_frames" else \
@@ -246,11 +265,11 @@ def summarize(rows: list[dict]) -> list[dict]:
 
 
 def markdown_table(summary: list[dict]) -> str:
-    head = "| scenario | method | cases | " + " | ".join(t for _, t in COLUMNS) + " |"
-    lines = [head, "|" + "---|" * (3 + len(COLUMNS))]
+    head = "| clips | scenario | method | cases | " + " | ".join(t for _, t in COLUMNS) + " |"
+    lines = [head, "|" + "---|" * (4 + len(COLUMNS))]
     for s in summary:
         cells = [f"{s[c]:.0f}" if c in ("failed_frames", "peak_rss_mb") else f"{s[c]:.3g}" for c, _ in COLUMNS]
-        lines.append(f"| {s['scenario']} | {s['method']} | {s['cases']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {s['split']} | {s['scenario']} | {s['method']} | {s['cases']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -278,14 +297,15 @@ def write_plots(out: Path, summary: list[dict], scaling: list[dict]) -> None:
     from .plots import save_plot
     steps = sorted({int(s["method"].split("@")[1]) for s in summary if s["method"].startswith("prior@")})
     curves = {}
+    split = next((sp for sp in SPLITS if any(s["split"] == sp for s in summary)), None)
     for sc in sorted({s["scenario"] for s in summary}, key=SCENARIOS.index):
-        by = {s["method"]: s["pa_mpjpe"] for s in summary if s["scenario"] == sc}
+        by = {s["method"]: s["pa_mpjpe"] for s in summary if s["scenario"] == sc and s["split"] == split}
         if steps:
             curves[f"prior {sc}"] = (steps, [by[f"prior@{k}"] for k in steps])
         if "fit" in by:
             xs = steps or [0, 1]
             curves[f"fit {sc}"] = (xs, [by["fit"]] * len(xs))
-    save_plot(out / "plot_steps.png", curves, "PA-MPJPE vs sampling steps", "steps", "PA-MPJPE (mm)")
+    save_plot(out / "plot_steps.png", curves, f"PA-MPJPE vs sampling steps ({split} clips)", "steps", "PA-MPJPE (mm)")
     if scaling:
         lines = {}
         for r in scaling:
@@ -365,12 +385,13 @@ def main(argv: list[str] | None = None) -> int:
         print("bench: nothing to run (no clips or no methods)", file=sys.stderr)
         return 2
     scenarios = [s for s in args.scenarios.split(",") if s]
+    holdout = checkpoint_holdout(args.checkpoint)   # split by what the prior trained on, for every method
     rows = []
     for ci, clip in enumerate(clips):
         for si, sc in enumerate(scenarios):
             case = make_case(clip, sc, args.seed * 1000 + ci * 10 + si)
             for name, m in methods.items():
-                r = {"method": name, **evaluate_case(m, case)}
+                r = {"method": name, "split": clip_split(clip.name, holdout), **evaluate_case(m, case)}
                 rows.append(r)
                 print(f"[{ci + 1}/{len(clips)}] {clip.name:>16} {sc:>14} {name:>9}: PA {r['pa_mpjpe']:6.1f} mm  "
                       f"hidden {r['hidden_mpjpe']:6.1f}  WA {r['wa_mpjpe']:6.1f}  {r['sec_per_sec']:5.2f} s/s "
