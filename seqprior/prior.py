@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .checkpoint import load_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint
 from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainting
 from .masks import known_to_feature_mask
 from .model import Denoiser, ModelConfig
@@ -40,7 +40,11 @@ class Prior:
         ck = load_checkpoint(path or DEFAULT_CHECKPOINT, map_location=device)
         model = Denoiser(from_dict(ModelConfig, ck["config"]["model"]))
         weights = ck.get("ema") or ck["model"]
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
+        try:
+            model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})
+        except RuntimeError:
+            raise CheckpointError(f"{path or DEFAULT_CHECKPOINT}: weights do not match the model its config "
+                                  "describes (made by another seqprior version?)") from None
         stats = FeatureStats(ck["stats"]["mean"].float(), ck["stats"]["std"].float())
         return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device)
 
