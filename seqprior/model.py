@@ -99,6 +99,9 @@ class Denoiser(nn.Module):
         D, K, P, C = cfg.feature_dim, cfg.keypoints, cfg.patch, cfg.width
         per_frame = D + K * 3 + 4 + 2 * D      # noisy x | normalised 2D pose, vis, frame | known*mask, mask
         self.embed = nn.Linear(per_frame * P, C)
+        # normalisation of the 2D condition features, set from training data (saved with the weights)
+        self.register_buffer("cond_mean", torch.zeros(K * 3 + 4))
+        self.register_buffer("cond_std", torch.ones(K * 3 + 4))
         self.pos = nn.Parameter(torch.zeros(1, cfg.frames // P, C))
         self.t_embed = nn.Sequential(nn.Linear(C, C), nn.SiLU(), nn.Linear(C, C))
         self.blocks = nn.ModuleList(Block(C, cfg.heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.depth))
@@ -125,12 +128,20 @@ class Denoiser(nn.Module):
             nn.init.zeros_(m.weight)
             nn.init.zeros_(m.bias)
 
+    @torch.no_grad()
+    def set_condition_stats(self, rays: Tensor, vis: Tensor, min_std: float = 0.05) -> None:
+        """Normalise the 2D condition like the data: rays (N, T, K, 3), vis (N, T, K) from training."""
+        f = ray_features(rays, vis).flatten(0, -2).double()
+        self.cond_mean.copy_(f.mean(0))
+        self.cond_std.copy_(f.std(0).clamp(min=min_std))
+
     def forward(self, x: Tensor, t: Tensor, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor) -> Tensor:
         """x (B, T, D) noisy normalised features, t (B,) in [0, 1], rays (B, T, K, 3), vis (B, T, K),
         known (B, T, D) normalised known values, known_mask (B, T, D) -> x0 estimate (B, T, D)."""
         B, T, D = x.shape
         P = self.cfg.patch
-        h = torch.cat([x, ray_features(rays, vis), known * known_mask, known_mask], dim=-1)  # (B, T, F)
+        cond = (ray_features(rays, vis) - self.cond_mean) / self.cond_std                # (B, T, 3K + 4)
+        h = torch.cat([x, cond, known * known_mask, known_mask], dim=-1)                # (B, T, F)
         h = self.embed(rearrange(h, "b (n p) f -> b n (p f)", p=P)) + self.pos[:, : T // P]  # (B, N, C)
         c = self.t_embed(timestep_embedding(t, self.cfg.width))                         # (B, C)
         for blk in self.blocks:

@@ -34,12 +34,16 @@ def _dist_info() -> tuple[int, int]:
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
 
 
-def compute_stats(data, n_windows: int, generator: torch.Generator) -> FeatureStats:
-    xs, n = [], 0
+def compute_stats(data, n_windows: int, generator: torch.Generator, model: Denoiser) -> FeatureStats:
+    """Normalisation of the motion features (returned) and of the model's 2D condition (set on it)."""
+    xs, rays, vis, n = [], [], [], 0
     while n < n_windows:
         b = data.batch(generator)
         xs.append(b.x0)
+        rays.append(b.rays)
+        vis.append(b.vis)
         n += b.x0.shape[0]
+    model.set_condition_stats(torch.cat(rays)[:n_windows], torch.cat(vis)[:n_windows])
     return FeatureStats.from_data(torch.cat(xs)[:n_windows])
 
 
@@ -112,7 +116,9 @@ class Trainer:
         else:
             if resume:
                 self.log(f"--resume: {self.out / 'last.pt'} not found, starting fresh")
-            self.stats = compute_stats(self.data, preset.train.stats_windows, torch.Generator().manual_seed(12345))
+            self.stats = compute_stats(self.data, preset.train.stats_windows, torch.Generator().manual_seed(12345),
+                                       self.model)
+            self.ema.load_state_dict(self.model.state_dict())
         self.val = validation_batches(preset.data, preset.train.val_windows, seed=987654)
         self.net = self.model
         if self.world > 1:
