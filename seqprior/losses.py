@@ -7,13 +7,15 @@ import torch
 from torch import Tensor
 
 from .keypoint_formats import CANONICAL, marker_positions
-from .motion import CONTACTS, unpack_features
+from .motion import CONTACTS, ROOT_POS, unpack_features
 from .skeleton import SKELETON, forward_kinematics, scaled_offsets
 
 
 @dataclass(frozen=True)
 class LossWeights:
     features: float = 1.0      # normalised feature MSE
+    root: float = 2.0          # normalised root (image position and log depth): 3 of 139 features, but
+                               # nothing else pins the depth, so it gets its own weight
     joints: float = 20.0       # FK joint positions relative to the root (squared m)
     velocity: float = 200.0    # FK joint velocities (squared m / frame)
     rays: float = 200.0        # direction of each canonical marker from the camera (reprojection)
@@ -58,6 +60,7 @@ def total_loss(pred_n: Tensor, target_n: Tensor, pred: Tensor, target: Tensor, s
     """Feature MSE on normalised features (B, T, D) plus the geometry losses on the denormalised ones."""
     terms = geometry_losses(pred, target, scales, frame_weight)
     terms["features"] = (pred_n - target_n).square().mean()
+    terms["root"] = (pred_n[..., ROOT_POS] - target_n[..., ROOT_POS]).square().mean()
     total = sum(getattr(weights, k) * v for k, v in terms.items())
     return total, {k: float(v.detach()) for k, v in terms.items()}
 
