@@ -53,6 +53,8 @@ class FitConfig:
     w_upright: float = 0.05                     # 1 - cos(tilt of the pelvis from vertical)
     w_floor: float = 0.05                       # lowest foot on a common ground plane (see floor_penalty)
     floor_tau: float = 0.05                     # metres
+    w_shift_vel: float = 0.01                   # refinement stage 1: per (m/s)^2 of the depth correction
+    w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
 
 
@@ -231,20 +233,23 @@ def _body_markers(local: Tensor, scales: Tensor, fmt: KeypointFormat) -> Tensor:
 
 
 def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, init: Motion) -> Tensor:
-    """Stage 1 with an initial motion: the one translation (B, 1, 3) that best places ``init`` in the
-    camera's gravity-view frame. Starts from ``init.camera_height`` when known (a world-frame motion
-    with the camera at that height), else from the 2D body size."""
+    """Stage 1 with an initial motion: per-frame translations (B, T, 3) that place ``init``'s poses
+    where the 2D puts them (a prior's own depths may be off: monocular depth comes only from body
+    size), starting from the 2D-size depth estimate. The correction itself must vary slowly, so the
+    initial motion's own dynamics are kept (``w_shift_vel``, ``w_shift_acc``)."""
     with torch.no_grad():
         pos, glob = init.fk()
         markers = marker_positions(pos, glob, fmt, init.scales[:, :1].expand(-1, init.frames))
-    if init.camera_height is not None:
-        guess = init.root_pos.new_tensor([0.0, -init.camera_height, 0.0]).expand(init.batch, 1, 3)
-    else:
-        w = (kp[..., 2].sum(-1) > 0).float()[..., None]
-        guess = ((initial_root(kp, fmt, cam)[0] - init.root_pos) * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp(min=1)
-    shift = guess.clone().requires_grad_(True)
-    _adam([shift], cfg.lr[0], cfg.iterations[0],
-          lambda: reprojection(markers + shift[:, :, None], kp, cam, cfg.sigma_px).sum())
+    shift = (initial_root(kp, fmt, cam)[0] - init.root_pos).clone().requires_grad_(True)
+    norm = kp[..., 2].sum().clamp(min=1.0)
+    fps = float(init.fps)
+
+    def loss() -> Tensor:
+        vel, acc = smoothness(shift[:, :, None], fps)
+        return (reprojection(markers + shift[:, :, None], kp, cam, cfg.sigma_px).sum() / norm
+                + cfg.w_shift_vel * vel + cfg.w_shift_acc * acc)
+
+    _adam([shift], cfg.lr[0], cfg.iterations[0], loss)
     return shift.detach()
 
 
@@ -279,7 +284,8 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
     ground = estimate_ground(start.fk()[0], None, start.scales).requires_grad_(True)
     overall = start.scales[:, :1]
     norm = kp[..., 2].sum().clamp(min=1.0)
-    target = None if anchor is None else anchor.features()[..., : ROTATIONS.stop]
+    # the anchor holds the initial poses (all rotations), not the root positions: depth comes from the 2D
+    target = None if anchor is None else anchor.features()[..., ROTATIONS]
 
     def loss() -> Tensor:
         scales = _scales(logits, overall)
@@ -289,8 +295,7 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
         total = (reprojection(markers, kp, cam, cfg.sigma_px).sum() / norm
                  + _regularisers(cfg, pos, local, r6, scales, ground, fps))
         if target is not None and anchor_weight > 0:
-            feats = torch.cat([root, matrix_to_rot6d(local).flatten(-2)], -1)
-            total = total + anchor_weight * (feats - target).square().sum(-1).mean()
+            total = total + anchor_weight * (matrix_to_rot6d(local).flatten(-2) - target).square().sum(-1).mean()
         return total
 
     _adam([root, r6, logits, ground], cfg.lr[1], cfg.iterations[1], loss)
