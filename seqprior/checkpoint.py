@@ -23,6 +23,7 @@ def save_checkpoint(path: str | Path, payload: dict) -> None:
     os.close(fd)
     try:
         torch.save({"schema_version": SCHEMA_VERSION, "kind": KIND, **payload}, tmp)
+        os.chmod(tmp, 0o644)   # mkstemp makes it private; a checkpoint is a normal file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
