@@ -240,7 +240,12 @@ def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, ini
     with torch.no_grad():
         pos, glob = init.fk()
         markers = marker_positions(pos, glob, fmt, init.scales[:, :1].expand(-1, init.frames))
-    shift = (initial_root(kp, fmt, cam)[0] - init.root_pos).clone().requires_grad_(True)
+    # start from one offset for the whole clip (the median of the per-frame 2D-size estimates): per-frame
+    # sizes jump where limbs are hidden (a short torso alone reads as a far person)
+    root0, valid = initial_root(kp, fmt, cam)
+    d = (root0 - init.root_pos).masked_fill(~valid[..., None], float("nan"))
+    guess = d.nanmedian(1, keepdim=True).values.nan_to_num(0.0).expand_as(d)   # no 2D at all: keep init
+    shift = guess.clone().requires_grad_(True)
     norm = kp[..., 2].sum().clamp(min=1.0)
     fps = float(init.fps)
 
