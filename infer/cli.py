@@ -30,12 +30,15 @@ def main(argv=None) -> int:
     import math
 
     from seqprior.checkpoint import CheckpointError
-    from seqprior.inference import InputError, check_output, resolve_camera, run_method, write_output, write_preview
+    from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_output, resolve_camera, run_method,
+                                    write_output, write_preview)
     from seqprior.keypoints import KeypointError, read_keypoints
     from seqprior.training import resolve_device
     t0 = time.time()
     try:
         check_output(args.output)
+        if args.preview:
+            check_output(args.preview, PREVIEW_SUFFIXES)
         if args.steps is not None and not 1 <= args.steps <= 1000:
             raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")
         if args.fps is not None and not args.fps > 0:

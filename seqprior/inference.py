@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 import uuid
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from .motion import Motion
 from .skeleton import PARENTS
 
 OUTPUT_SUFFIXES = (".usda", ".usd", ".usdc", ".npz", ".json")
+PREVIEW_SUFFIXES = (".png", ".gif", ".mp4")
 
 
 class InputError(ValueError):
@@ -34,9 +34,10 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     return Camera.from_image(int(width), int(height), f, pitch=pitch)
 
 
-def check_output(path: Path) -> None:
-    if path.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise InputError(f"{path}: output must end in one of {', '.join(OUTPUT_SUFFIXES)}")
+def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> None:
+    """Before any work: the output's kind and folder, so a bad name fails fast and writes nothing."""
+    if path.suffix.lower() not in suffixes:
+        raise InputError(f"{path}: output must end in one of {', '.join(suffixes)}")
     if not path.parent.is_dir():
         raise InputError(f"{path}: output folder {path.parent} does not exist")
 
