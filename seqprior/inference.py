@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from .camera import Camera
-from .keypoints import Keypoints, KeypointError, read_camera_json
+from .keypoints import Keypoints, read_camera_json
 from .motion import Motion
 from .skeleton import PARENTS
 

@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .keypoint_formats import CANONICAL, marker_positions
-from .motion import CONTACTS, ROOT_POS, unpack_features
+from .motion import ROOT_POS, unpack_features
 from .skeleton import SKELETON, forward_kinematics, scaled_offsets
 
 
@@ -64,5 +64,3 @@ def total_loss(pred_n: Tensor, target_n: Tensor, pred: Tensor, target: Tensor, s
     total = sum(getattr(weights, k) * v for k, v in terms.items())
     return total, {k: float(v.detach()) for k, v in terms.items()}
 
-
-__all__ = ["LossWeights", "fk_features", "marker_directions", "geometry_losses", "total_loss", "CONTACTS"]

@@ -14,9 +14,8 @@ import torch
 from einops import rearrange
 from torch import Tensor, nn
 
+from .keypoint_formats import NUM_CANONICAL as NUM_KEYPOINTS  # canonical BODY_25 slots
 from .motion import FEATURE_DIM
-
-NUM_KEYPOINTS = 25  # canonical BODY_25 slots
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from .masks import known_to_feature_mask
 from .model import Denoiser, ModelConfig
 from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion
 from .skeleton import ASSETS
-from .windows import blend_windows, split_windows, window_starts
+from .windows import split_windows, window_starts
 
 DEFAULT_CHECKPOINT = ASSETS / "prior.pt"
 VIRTUAL_CAMERA_HEIGHT = 1.3    # m: where inpainting places its virtual camera over a world-frame motion
@@ -79,8 +79,8 @@ class Prior:
             sl = slice(s, min(s + W, T))
             kn = split_windows(torch.where(done, out, known)[:, sl], [0], W)
             km = split_windows((mask | done)[:, sl], [0], W)
-            none = torch.zeros(B, W, 25)
-            y = self.denoise_windows(torch.zeros(B, W, 25, 3), none, kn, km, steps, generator).cpu()
+            K = self.model.cfg.keypoints       # no 2D: zero rays, zero visibility
+            y = self.denoise_windows(torch.zeros(B, W, K, 3), torch.zeros(B, W, K), kn, km, steps, generator).cpu()
             out[:, sl] = y[:, : sl.stop - s]
             done[:, sl] = True
         return out

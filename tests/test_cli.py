@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from infer.cli import main
 from seqprior.keypoints import write_openpose_folder

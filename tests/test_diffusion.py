@@ -1,6 +1,6 @@
 import torch
 
-from seqprior.diffusion import (DiffusionConfig, alpha_bar, ddim_sample, q_sample, sample_times, with_cfg,
+from seqprior.diffusion import (alpha_bar, ddim_sample, q_sample, sample_times, with_cfg,
                                 with_inpainting, with_x0_guidance)
 from seqprior.model import Denoiser, ModelConfig
 from seqprior.windows import blend_windows, split_windows, window_starts
