@@ -27,6 +27,8 @@ class TrainConfig:
     ema_decay: float = 0.999
     p_drop_2d: float = 0.15           # classifier-free: train unconditional too
     p_known: float = 0.3              # known-3D inpainting condition present
+    time_power: float = 1.0           # t = 1 - (1 - u)^time_power: > 1 trains more at high noise, where
+                                      # the pose is read from the 2D alone (1 = uniform)
     val_every: int = 1000
     val_windows: int = 64
     ckpt_every: int = 200

@@ -40,6 +40,12 @@ def q_sample(x0: Tensor, t: Tensor, noise: Tensor, s: float = 0.008) -> Tensor:
     return a.sqrt() * x0 + (1 - a).sqrt() * noise
 
 
+def training_times(n: int, power: float, generator: torch.Generator) -> Tensor:
+    """Diffusion times for training, (n,) in [0, 1): t = 1 - (1 - u)^power with u uniform, so power > 1
+    puts more of the training at high noise (power 1 = uniform)."""
+    return 1 - (1 - torch.rand(n, generator=generator)) ** power
+
+
 def sample_times(steps: int, cfg: DiffusionConfig = DiffusionConfig()) -> Tensor:
     """Decreasing times (steps + 1,) from 1 to 0 for a sampler with ``steps`` denoiser calls."""
     if steps < 1:

@@ -14,7 +14,7 @@ from torch import Tensor
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import Preset
-from .diffusion import ddim_sample, q_sample, sample_times
+from .diffusion import ddim_sample, q_sample, sample_times, training_times
 from .losses import fk_features, total_loss
 from .masks import sample_known_masks
 from .model import Denoiser
@@ -60,7 +60,7 @@ def train_step(model, batch, stats: FeatureStats, p: Preset, gen: torch.Generato
     x0 = batch.x0.to(device)
     B, T, D = x0.shape
     x0n = stats.normalize(x0)
-    t = torch.rand(B, generator=gen).to(device)
+    t = training_times(B, p.train.time_power, gen).to(device)
     noise = torch.randn(x0.shape, generator=gen).to(device)
     xt = q_sample(x0n, t, noise, p.diffusion.schedule_shift)
     keep2d = (torch.rand(B, generator=gen) >= p.train.p_drop_2d).float().to(device)
@@ -95,7 +95,7 @@ class Trainer:
     """Holds model, EMA, optimiser, data and RNG state; ``run()`` trains to ``preset.train.steps``."""
 
     def __init__(self, preset: Preset, out_dir: str | Path, device: str = "auto", resume: bool = False,
-                 log=print):
+                 init: str | Path | None = None, log=print):
         self.p, self.out, self.log = preset, Path(out_dir), log
         self.rank, self.world = _dist_info()
         if self.world > 1:
@@ -116,9 +116,12 @@ class Trainer:
         else:
             if resume:
                 self.log(f"--resume: {self.out / 'last.pt'} not found, starting fresh")
-            self.stats = compute_stats(self.data, preset.train.stats_windows, torch.Generator().manual_seed(12345),
-                                       self.model)
-            self.ema.load_state_dict(self.model.state_dict())
+            if init is not None:
+                self._init_from(Path(init))
+            else:
+                self.stats = compute_stats(self.data, preset.train.stats_windows,
+                                           torch.Generator().manual_seed(12345), self.model)
+                self.ema.load_state_dict(self.model.state_dict())
         self.val = validation_batches(preset.data, preset.train.val_windows, seed=987654)
         self.net = self.model
         if self.world > 1:
@@ -132,6 +135,18 @@ class Trainer:
         self.device = torch.device(f"cuda:{local}") if use_cuda else torch.device("cpu")
         if use_cuda:
             torch.cuda.set_device(self.device)
+
+    def _init_from(self, path: Path) -> None:
+        """Fine-tuning: weights, EMA and normalisation from another run's checkpoint (same model
+        config); optimiser, step and data stream start fresh under this run's config."""
+        ck = load_checkpoint(path, map_location=self.device)
+        if ck["config"]["model"] != self.p.to_dict()["model"]:
+            raise ValueError(f"{path}: --init needs a checkpoint with the same model config as this run")
+        ema = ck["ema"]                      # an exported checkpoint has only the EMA weights
+        self.model.load_state_dict(ck.get("model", ema))
+        self.ema.load_state_dict(ema)
+        self.stats = FeatureStats(ck["stats"]["mean"], ck["stats"]["std"])
+        self.log(f"initialised from {path} (its step {ck.get('step', '?')})")
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path, map_location=self.device)

@@ -1,4 +1,5 @@
 """Training: a tiny overfit must reduce the loss; checkpoints round-trip; resume loses nothing."""
+import pytest
 import torch
 
 from seqprior.checkpoint import export_weights, load_checkpoint
@@ -54,3 +55,19 @@ def test_exported_checkpoint_loads_as_prior(tmp_path):
     for a, b in zip(prior.model.state_dict().values(), t.ema.state_dict().values()):
         assert torch.allclose(a, b.float(), atol=1e-2, rtol=1e-2)  # fp16 storage
     assert prior.window == p.model.frames
+
+
+def test_init_fine_tunes_from_a_checkpoint_and_rejects_another_model(tmp_path):
+    p = with_overrides(get_preset("tiny"), train={"steps": 2, "ckpt_every": 2, "val_every": 100})
+    base = Trainer(p, tmp_path / "base", device="cpu", log=lambda *a: None)
+    base.run()
+    q = with_overrides(p, train={"time_power": 2.0, "lr": 1e-4})   # another train config is fine
+    ft = Trainer(q, tmp_path / "ft", device="cpu", init=tmp_path / "base" / "last.pt", log=lambda *a: None)
+    assert ft.step == 0
+    for a, b in zip(ft.model.state_dict().values(), base.model.state_dict().values()):
+        assert torch.equal(a, b)
+    assert torch.equal(ft.stats.mean, base.stats.mean)
+    other = with_overrides(p, model={"width": p.model.width * 2})
+    with pytest.raises(ValueError, match="same model config"):
+        Trainer(other, tmp_path / "bad", device="cpu", init=tmp_path / "base" / "last.pt", log=lambda *a: None)
+

@@ -18,6 +18,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--bvh", type=Path, help="mix in every .bvh below this folder (retargeted)")
     ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--init", type=Path, help="fine-tune: start from this checkpoint's weights (same model config)")
     ap.add_argument("--export", type=Path, help="also write a small inference checkpoint (fp16 EMA) here")
     return ap.parse_args(argv)
 
@@ -29,11 +30,13 @@ def main(argv=None) -> int:
     from seqprior.training import Trainer
     try:
         preset = load_config(args.config) if args.config else get_preset(args.preset or "small")
+        if args.init is not None and not args.init.is_file():
+            raise ValueError(f"{args.init}: --init checkpoint not found")
         if args.bvh is not None and not args.bvh.is_dir():
             raise ValueError(f"{args.bvh}: --bvh is not a folder")
         preset = with_overrides(preset, train={"steps": args.steps} if args.steps else {},
-                                data={"bvh_dir": str(args.bvh)} if args.bvh else {})
-        trainer = Trainer(preset, args.out, device=args.device, resume=args.resume)
+                                data={"bvh_dir": str(args.bvh.resolve())} if args.bvh else {})
+        trainer = Trainer(preset, args.out, device=args.device, resume=args.resume, init=args.init)
     except ValueError as e:
         print(f"seqprior-train: {e}", file=sys.stderr)
         return 2
