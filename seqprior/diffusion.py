@@ -41,7 +41,7 @@ def q_sample(x0: Tensor, t: Tensor, noise: Tensor, s: float = 0.008) -> Tensor:
 
 
 def training_times(n: int, power: float, generator: torch.Generator) -> Tensor:
-    """Diffusion times for training, (n,) in [0, 1): t = 1 - (1 - u)^power with u uniform, so power > 1
+    """Diffusion times for training, (n,) in [0, 1]: t = 1 - (1 - u)^power with u uniform, so power > 1
     puts more of the training at high noise (power 1 = uniform)."""
     return 1 - (1 - torch.rand(n, generator=generator)) ** power
 

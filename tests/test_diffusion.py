@@ -71,7 +71,7 @@ def test_windows_split_blend_roundtrip():
 def test_training_times_power_shifts_mass_to_high_noise_and_is_seeded():
     g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
     uniform, biased = training_times(20000, 1.0, g()), training_times(20000, 3.0, g())
-    assert ((uniform >= 0) & (uniform < 1)).all() and ((biased >= 0) & (biased < 1)).all()
+    assert ((uniform >= 0) & (uniform < 1)).all() and ((biased >= 0) & (biased <= 1)).all()
     assert abs(float((uniform > 0.9).float().mean()) - 0.1) < 0.01
     assert abs(float((biased > 0.9).float().mean()) - 0.1 ** (1 / 3)) < 0.01   # P(t > .9) = .1^(1/3)
     assert torch.equal(training_times(8, 2.0, g()), training_times(8, 2.0, g()))
