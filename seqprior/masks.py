@@ -17,6 +17,12 @@ def known_to_feature_mask(known: Tensor, frames: int) -> Tensor:
     raise ValueError(f"known mask must be ({frames},) or ({frames}, {NUM_JOINTS}), got {tuple(known.shape)}")
 
 
+def known_to_joint_mask(known: Tensor, frames: int) -> Tensor:
+    """The API's ``known`` mask -> per joint. (T,) frames or (T, 22) joints -> (T, 22) bool."""
+    known_to_feature_mask(known, frames)  # same shape checks
+    return known[:, None].expand(frames, NUM_JOINTS).clone() if known.dim() == 1 else known.clone()
+
+
 def sample_known_masks(B: int, T: int, p_known: float, generator: torch.Generator) -> Tensor:
     """Random training masks (B, T, D) bool: with probability ``p_known`` one of keyframes (a few whole
     frames), a prefix or suffix, pinned joints over all frames, or the root trajectory; else nothing."""

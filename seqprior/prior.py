@@ -8,8 +8,9 @@ from torch import Tensor
 
 from .camera import Camera
 from .checkpoint import CheckpointError, load_checkpoint
+from .cleanup import close_seams, lock_feet, plant_feet
 from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainting
-from .masks import known_to_feature_mask
+from .masks import known_to_feature_mask, known_to_joint_mask
 from .model import Denoiser, ModelConfig
 from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion
 from .skeleton import ASSETS
@@ -93,21 +94,26 @@ class Prior:
         zeros = torch.zeros(n, frames, FEATURE_DIM)
         x = self._sequential(zeros, zeros.bool(), steps or self.diffusion.sample_steps, g)
         motion = Motion.from_features(x, fps=fps)
-        return to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))
+        return plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
 
     def inpaint(self, motion: Motion, known: Tensor, seed: int = 0, steps: int | None = None) -> Motion:
         """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
         known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly."""
         T = motion.frames
         mask = known_to_feature_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)
-        x = motion.features().detach().cpu().float()
-        shift = self._virtual_camera_shift(x, mask)
-        x = x.clone()
+        x0 = motion.features().detach().cpu().float()
+        shift = self._virtual_camera_shift(x0, mask)
+        x = x0.clone()
         x[..., ROOT_POS] -= shift
         y = self._sequential(x, mask, steps or self.diffusion.sample_steps, torch.Generator().manual_seed(seed))
-        y = torch.where(mask, x, y)
         y[..., ROOT_POS] += shift
-        return Motion.from_features(y, motion.scales.cpu(), motion.fps)
+        y = torch.where(mask, x0, y)
+        scales = motion.scales.cpu()
+        joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)
+        out = close_seams(Motion.from_features(y, scales, motion.fps), Motion.from_features(x0, scales, motion.fps),
+                          joints)
+        free = ~joints[..., 0]
+        return plant_feet(lock_feet(out, free=free), free=free)
 
     @staticmethod
     def _virtual_camera_shift(x: Tensor, mask: Tensor) -> Tensor:

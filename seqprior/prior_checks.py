@@ -2,7 +2,8 @@
 ``python -m seqprior.prior_checks [--checkpoint FILE] [--n 16] [--frames 120]``.
 
 Prints: lowest foot height (grounding), stance-foot sliding, determinism for a seed, inpainting's
-error on known frames and the largest per-frame jump where known and generated frames meet, and the
+error on known frames and the largest per-frame move where known and generated frames meet (and by
+how much it exceeds the moves of the frames around it), and the
 wall time of one 120-frame sample.
 """
 from __future__ import annotations
@@ -36,7 +37,7 @@ def inpaint_quality(prior: Prior, motion: Motion, seed: int) -> dict:
     T = motion.frames
     known = torch.zeros(T, dtype=torch.bool)
     known[: T // 4] = known[-T // 4:] = True
-    errs, jumps = [], []
+    errs, jumps, excess = [], [], []
     for b in range(motion.batch):
         src = motion[b]
         out = prior.inpaint(src, known, seed=seed)
@@ -45,7 +46,11 @@ def inpaint_quality(prior: Prior, motion: Motion, seed: int) -> dict:
         step = (p[1:] - p[:-1]).norm(dim=-1).amax(-1)                            # (T-1,) largest joint move
         seams = [T // 4 - 1, T - T // 4 - 1]
         jumps.append(float(step[seams].max()))
-    return {"inpaint_known_max_err_m": max(errs), "inpaint_seam_max_jump_m": max(jumps)}
+        # a jump is a move beyond what the motion does anyway around the seam (its neighbouring frames)
+        around = torch.stack([step[[s - 2, s - 1, s + 1, s + 2]].max() for s in seams])
+        excess.append(float((step[seams] - around).clamp(min=0).max()))
+    return {"inpaint_known_max_err_m": max(errs), "inpaint_seam_max_jump_m": max(jumps),
+            "inpaint_seam_max_excess_m": max(excess)}
 
 
 def main(argv=None) -> int:
