@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
+from .cleanup import plant_feet
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion
 from .observations import CameraBatch, keypoints_to_rays
@@ -28,6 +29,8 @@ class ReconstructConfig:
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
     refine_iters: int = 60           # refinement: steps on everything (0 = the prior's output only)
     refine_anchor: float = 1.0       # weight keeping the refinement close to the prior's motion
+    hypotheses: int = 1              # samples per window; the one that best explains the 2D is kept
+    plant_feet: bool = False         # hold contact feet still by leg IK after everything else
 
 
 def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
@@ -37,12 +40,17 @@ def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
     return keypoints_to_rays(kp_canon, cams)
 
 
-def robust_ray_loss(x: Tensor, rays: Tensor, vis: Tensor, scales: Tensor, sigma: float) -> Tensor:
+def robust_ray_errors(x: Tensor, rays: Tensor, vis: Tensor, scales: Tensor, sigma: float) -> Tensor:
     """Confidence-weighted Geman-McClure error between predicted marker directions and observed rays.
-    x (B, T, D) denormalised features, rays (B, T, 25, 3), vis (B, T, 25), scales (B, 4) -> scalar (sum)."""
+    x (B, T, D) denormalised features, rays (B, T, 25, 3), vis (B, T, 25), scales (B, 4) -> (B,) sums."""
     pos, glob, _ = fk_features(x, scales)
     e2 = (marker_directions(pos, glob) - rays).square().sum(-1)                   # (B, T, 25)
-    return (vis * e2 / (e2 + sigma ** 2)).sum()
+    return (vis * e2 / (e2 + sigma ** 2)).flatten(1).sum(1)
+
+
+def robust_ray_loss(x: Tensor, rays: Tensor, vis: Tensor, scales: Tensor, sigma: float) -> Tensor:
+    """``robust_ray_errors`` summed over the batch: a scalar."""
+    return robust_ray_errors(x, rays, vis, scales, sigma).sum()
 
 
 def _guidance(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
@@ -58,11 +66,16 @@ def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: R
     P, T = vis.shape[:2]
     W = prior.window
     starts = window_starts(T, W, max(1, round(W * (1 - cfg.overlap))))
-    r, v = split_windows(rays, starts, W), split_windows(vis, starts, W)              # (P*N, W, ...)
+    H = max(1, cfg.hypotheses)
+    r = split_windows(rays, starts, W).repeat_interleave(H, 0)                     # (P*N*H, W, 25, 3)
+    v = split_windows(vis, starts, W).repeat_interleave(H, 0)
     zeros = torch.zeros(r.shape[0], W, FEATURE_DIM)
     guide = _guidance(prior, r.to(prior.device), v.to(prior.device), cfg) if cfg.guidance_scale > 0 else None
-    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, torch.Generator().manual_seed(seed), guide)
-    return blend_windows(y.cpu(), starts, T, W)
+    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, torch.Generator().manual_seed(seed), guide).cpu()
+    if H > 1:
+        err = robust_ray_errors(y, r, v, torch.ones(y.shape[0], 4), cfg.guidance_sigma).reshape(-1, H)
+        y = y.reshape(-1, H, W, FEATURE_DIM)[torch.arange(err.shape[0]), err.argmin(1)]   # (P*N, W, D)
+    return blend_windows(y, starts, T, W)
 
 
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig) -> Motion:
@@ -81,6 +94,8 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int = 20, seed: int = 0
     rays, vis = observation_rays(keypoints.canonical().float(), camera)
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg), fps=fps)
     if cfg.refine_iters > 0:
-        return refine(motion, keypoints, camera, cfg)
-    from .fit import place_on_ground
-    return place_on_ground(motion)
+        motion = refine(motion, keypoints, camera, cfg)
+    else:
+        from .fit import place_on_ground
+        motion = place_on_ground(motion)
+    return plant_feet(motion) if cfg.plant_feet else motion
