@@ -27,9 +27,9 @@ class ReconstructConfig:
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
     guidance_t_max: float = 0.8      # guide only below this diffusion time
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
-    refine_iters: int = 60           # refinement: steps on everything (0 = the prior's output only)
-    refine_anchor: float = 1.0       # weight keeping the refinement close to the prior's motion
-    hypotheses: int = 1              # samples per window; the one that best explains the 2D is kept
+    refine_iters: int = 120          # refinement: steps on everything (0 = the prior's output only)
+    refine_anchor: float = 0.2       # weight keeping the refinement close to the prior's motion
+    hypotheses: int = 4              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
 
 
