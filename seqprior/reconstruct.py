@@ -7,7 +7,7 @@ here) anchored to the prior's output -> ground from foot contacts -> world frame
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
@@ -29,6 +29,7 @@ class ReconstructConfig:
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
     refine_iters: int = 120          # refinement: steps on everything (0 = the prior's output only)
     refine_anchor: float = 0.2       # weight keeping the refinement close to the prior's motion
+    refine_lr: float = 0.04          # Adam step of the refinement on everything
     hypotheses: int = 4              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
 
@@ -82,7 +83,8 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig)
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
     the prior's output (this is where the bone scales are estimated). Returns a world-frame motion."""
     from .fit import FitConfig, fit
-    fit_cfg = FitConfig(iterations=(cfg.refine_root_iters, cfg.refine_iters))
+    base = FitConfig()
+    fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr))
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor)
 
 

@@ -97,12 +97,15 @@ def forward_kinematics(root_pos: Tensor, local_rot: Tensor, offsets: Tensor,
     """
     J = local_rot.shape[-3]
     offsets = offsets.expand(*local_rot.shape[:-3], J, 3)  # e.g. (B, 1, J, 3) against (B, T, J, 3, 3)
-    glob: list[Tensor] = [local_rot[..., 0, :, :]]
+    # unbind once rather than index per joint (indexing's backward writes a full-size zero gradient
+    # for every joint), and rotate offsets by multiply-and-sum (faster than a batched 3x1 matmul on CPU)
+    rots, offs = local_rot.unbind(-3), offsets.unsqueeze(-2).unbind(-3)       # (..., 3, 3), (..., 1, 3)
+    glob: list[Tensor] = [rots[0]]
     pos: list[Tensor] = [root_pos]
     for j in range(1, J):
         p = parents[j]
-        pos.append(pos[p] + (glob[p] @ offsets[..., j, :, None])[..., 0])
-        glob.append(glob[p] @ local_rot[..., j, :, :])
+        pos.append(pos[p] + (glob[p] * offs[j]).sum(-1))
+        glob.append(glob[p] @ rots[j])
     return torch.stack(pos, dim=-2), torch.stack(glob, dim=-3)
 
 
