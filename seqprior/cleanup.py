@@ -17,6 +17,7 @@ from .ground import CONTACT_JOINTS, foot_clearance
 from .motion import Motion
 from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_between
 from .skeleton import JOINT_NAMES, PARENTS
+from .windows import window_starts
 
 # per leg: hip, knee, ankle joint indices and the two contact channels (ankle, foot) of the leg
 LEGS = tuple((tuple(JOINT_NAMES.index(f"{side}_{j}") for j in ("hip", "knee", "ankle")), (2 * i, 2 * i + 1))
@@ -104,6 +105,7 @@ class FootLockConfig:
     passes: int = 3             # active-set passes that lift feet out of the ground
     min_run: int = 3            # frames: shorter contacts are not planted
     blend: int = 4              # frames over which a planted ankle eases in and out
+    segment: int = 480          # frames solved together by ``lock_feet``
 
 
 def _diff(T: int, order: int, dtype) -> Tensor:
@@ -114,37 +116,51 @@ def _diff(T: int, order: int, dtype) -> Tensor:
     return D
 
 
-def lock_feet(motion: Motion, free: Tensor | None = None, cfg: FootLockConfig = FootLockConfig()) -> Motion:
-    """Plant contact feet of a world-frame motion (ground y = 0) by a smooth root-translation
-    correction delta (B, T, 3) from one least-squares solve per axis: contact feet do not move between
-    contact frames and stand at their height, no foot goes below the ground. Contacts: the motion's
-    own contact channel, or a foot within ``cfg.low`` of its standing height. free: (B, T) bool, frames
-    that may change (default all); elsewhere delta = 0. Returns a new Motion."""
-    B, T = motion.root_pos.shape[:2]
-    dt = torch.float64
-    feet = motion.fk()[0][:, :, CONTACT_JOINTS].detach().to(dt)                  # (B, T, 4, 3)
-    clear = foot_clearance(motion.scales).to(dt).reshape(B, 1, 4)
-    contact = (motion.contacts.to(dt) > 0.5) | (feet[..., 1] - clear < cfg.low)  # (B, T, 4)
-    free = torch.ones(B, T, dtype=torch.bool) if free is None else free.bool()
+def _lock_delta(feet: Tensor, clear: Tensor, contact: Tensor, free: Tensor, cfg: FootLockConfig,
+                fixed: Tensor | None = None) -> Tensor:
+    """The least-squares root correction of ``lock_feet`` for one stretch. feet (B, T, 4, 3) float64,
+    clear (B, 1, 4), contact (B, T, 4) bool, free (B, T) bool, fixed (B, T, 3) the values of the
+    frames that are not free (default 0) -> delta (B, T, 3)."""
+    B, T = free.shape
+    dt = feet.dtype
+    fixed = torch.zeros(B, T, 3, dtype=dt) if fixed is None else fixed.to(dt)
     D1, D2 = _diff(T, 1, dt), _diff(T, 2, dt)
     base = cfg.smooth * D2.T @ D2 + cfg.size * torch.eye(T, dtype=dt)            # (T, T)
     pinned = torch.diag_embed((~free).to(dt)) * 1e6                              # (B, T, T)
     stay = (contact[:, 1:] & contact[:, :-1]).to(dt)                             # (B, T-1, 4)
     vel = feet[:, 1:] - feet[:, :-1]                                             # (B, T-1, 4, 3)
-    w_slide = cfg.slide * stay.sum(-1)                                           # (B, T-1)
-    H_slide = D1.T @ (w_slide[..., None] * D1)                                   # (B, T, T)
-    g_slide = -(D1.T @ (cfg.slide * stay[..., None] * vel).sum(2))               # (B, T, 3)
-    H = base + pinned + H_slide
-    delta = torch.linalg.solve(H, g_slide)                                        # x, z; y refined below
+    H = base + pinned + D1.T @ (cfg.slide * stay.sum(-1)[..., None] * D1)        # (B, T, T)
+    g = -(D1.T @ (cfg.slide * stay[..., None] * vel).sum(2)) + 1e6 * (~free)[..., None] * fixed  # (B, T, 3)
+    delta = torch.linalg.solve(H, g)                                              # x, z; y refined below
     sole = feet[..., 1] - clear                                                   # (B, T, 4) height over ground
     w_h = cfg.height * contact.to(dt)
     for _ in range(cfg.passes):
         under = (sole + delta[..., 1:2] < 0) & ~contact                           # lift these feet to 0
         w = w_h + cfg.height * under.to(dt)
-        Hy = H + torch.diag_embed(w.sum(-1))
-        gy = g_slide[..., 1] - (w * sole).sum(-1)
-        delta[..., 1] = torch.linalg.solve(Hy, gy[..., None])[..., 0]
-    delta = delta * free[..., None]
+        gy = g[..., 1] - (w * sole).sum(-1)
+        delta[..., 1] = torch.linalg.solve(H + torch.diag_embed(w.sum(-1)), gy[..., None])[..., 0]
+    return torch.where(free[..., None], delta, fixed)
+
+
+def lock_feet(motion: Motion, free: Tensor | None = None, cfg: FootLockConfig = FootLockConfig()) -> Motion:
+    """Plant contact feet of a world-frame motion (ground y = 0) by a smooth root-translation
+    correction delta (B, T, 3) from one least-squares solve per axis: contact feet do not move between
+    contact frames and stand at their height, no foot goes below the ground. Contacts: the motion's
+    own contact channel, or a foot within ``cfg.low`` of its standing height. free: (B, T) bool, frames
+    that may change (default all); elsewhere delta = 0. Long motions are solved in stretches of
+    ``cfg.segment`` frames one after another (the solve is dense in the frames), each holding the
+    frames it shares with the last at their solved values. Returns a new Motion."""
+    B, T = motion.root_pos.shape[:2]
+    feet = motion.fk()[0][:, :, CONTACT_JOINTS].detach().to(torch.float64)       # (B, T, 4, 3)
+    clear = foot_clearance(motion.scales).to(feet).reshape(B, 1, 4)
+    contact = (motion.contacts.to(feet) > 0.5) | (feet[..., 1] - clear < cfg.low)   # (B, T, 4)
+    free = torch.ones(B, T, dtype=torch.bool) if free is None else free.bool()
+    delta = torch.zeros(B, T, 3, dtype=feet.dtype)
+    done = torch.zeros(B, T, dtype=torch.bool)
+    for s in window_starts(T, cfg.segment, cfg.segment * 3 // 4):
+        sl = slice(s, s + cfg.segment)
+        d = _lock_delta(feet[:, sl], clear, contact[:, sl], free[:, sl] & ~done[:, sl], cfg, delta[:, sl])
+        delta[:, sl], done[:, sl] = d, True
     return replace(motion, root_pos=motion.root_pos + delta.to(motion.root_pos))
 
 

@@ -87,3 +87,16 @@ def test_plant_feet_stops_leg_sliding_and_keeps_feet_above_ground():
     sole = out.fk()[0][:, :, CONTACT_JOINTS, 1] - foot_clearance(out.scales)[:, None]
     assert float(sole.min()) > -1e-3
     assert torch.equal(out.root_pos, noisy.root_pos)
+
+
+def test_lock_feet_long_motion_in_stretches_moves_like_one_solve():
+    from seqprior.cleanup import FootLockConfig
+    m = _walks(1, frames=150, seed=5)
+    drift = torch.zeros_like(m.root_pos)
+    drift[..., 2] = torch.arange(m.frames, dtype=drift.dtype) * 0.008
+    slid = replace(m, root_pos=m.root_pos + drift)
+    whole = lock_feet(slid, cfg=FootLockConfig(segment=400))
+    parts = lock_feet(slid, cfg=FootLockConfig(segment=64))        # 4 stretches, cross-faded
+    assert _stance_slide(parts) < 0.5 * _stance_slide(slid)
+    vel = lambda m: m.root_pos[:, 1:] - m.root_pos[:, :-1]  # noqa: E731  (a constant offset is free)
+    assert float((vel(parts) - vel(whole)).norm(dim=-1).max()) < 0.01
