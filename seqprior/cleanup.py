@@ -106,6 +106,8 @@ class FootLockConfig:
     min_run: int = 3            # frames: shorter contacts are not planted
     blend: int = 4              # frames over which a planted ankle eases in and out
     segment: int = 480          # frames solved together by ``lock_feet``
+    max_pin: float = 0.3       # m: the furthest a planted ankle is moved from where it was generated
+    fade: int = 10              # frames over which leg corrections fade in next to frames kept as they are
 
 
 def _diff(T: int, order: int, dtype) -> Tensor:
@@ -184,7 +186,8 @@ def two_bone_ik(hip: Tensor, knee: Tensor, ankle: Tensor, target: Tensor, hinge:
 def _plant_targets(ankle: Tensor, contact: Tensor, cfg: FootLockConfig) -> tuple[Tensor, Tensor]:
     """Per frame where a leg's ankle should be and how strongly (0..1). ankle (T, 3), contact (T,) bool
     -> target (T, 3), weight (T,). Each contact run pins the ankle's ground position (x, z) to its
-    mean over the run; the weight eases in and out over ``cfg.blend`` frames around the run."""
+    mean over the run (at most ``cfg.max_pin`` away); the weight eases in and out over ``cfg.blend``
+    frames around the run."""
     T = ankle.shape[0]
     target, weight = ankle.clone(), torch.zeros(T, dtype=ankle.dtype)
     for a, b in unknown_runs(~contact):
@@ -195,9 +198,12 @@ def _plant_targets(ankle: Tensor, contact: Tensor, cfg: FootLockConfig) -> tuple
         w = ((t - (a - cfg.blend)) / (cfg.blend + 1)).clamp(max=1).minimum(((b - 1 + cfg.blend) - t) / (cfg.blend + 1))
         w = w.clamp(0, 1)
         keep = w > weight[lo:hi]
-        pin = ankle[a:b, [0, 2]].mean(0)
-        target[lo:hi, 0] = torch.where(keep, pin[0], target[lo:hi, 0])
-        target[lo:hi, 2] = torch.where(keep, pin[1], target[lo:hi, 2])
+        # the pin, but never further than cfg.max_pin from where the foot was generated: a foot that
+        # glides far while low is more likely a shuffle than one planted spot
+        off = ankle[a:b, [0, 2]].mean(0) - ankle[lo:hi][:, [0, 2]]                   # (n, 2)
+        off = off * (cfg.max_pin / off.norm(dim=-1, keepdim=True).clamp(min=cfg.max_pin))
+        target[lo:hi, 0] = torch.where(keep, ankle[lo:hi, 0] + off[:, 0], target[lo:hi, 0])
+        target[lo:hi, 2] = torch.where(keep, ankle[lo:hi, 2] + off[:, 1], target[lo:hi, 2])
         weight[lo:hi] = torch.maximum(weight[lo:hi], w)
     return target, weight
 
@@ -224,7 +230,7 @@ def plant_feet(motion: Motion, free: Tensor | None = None, cfg: FootLockConfig =
     clear = foot_clearance(motion.scales).to(pos).reshape(B, 1, 4)
     contact = (motion.contacts > 0.5) | (feet[..., 1] - clear < cfg.low)         # (B, T, 4)
     free = torch.ones(B, T, dtype=torch.bool) if free is None else free.bool()
-    ease = ease_in(free, cfg.blend).to(pos)                                      # (B, T)
+    ease = ease_in(free, cfg.fade).to(pos)                                      # (B, T)
     rot = motion.rot.clone()
     for (h, k, a), (ca, cf) in LEGS:
         target, weight = zip(*(_plant_targets(pos[b, :, a], contact[b, :, ca] | contact[b, :, cf], cfg)
