@@ -217,8 +217,9 @@ def prior_methods(checkpoint: str | None, steps_list: list[int]) -> dict[str, Me
     if not path.is_file():
         print(f"bench: no checkpoint at {path}; fit only", file=sys.stderr)
         return {}
+    from .reconstruct import ReconstructConfig
     prior = Prior.load(path)
-    default = prior.diffusion.sample_steps
+    default = ReconstructConfig().steps
     steps = [default] + [s for s in steps_list if s != default]
     return {f"prior@{s}": (lambda kp, cam, s=s: prior.reconstruct(kp, cam, steps=s, seed=0)) for s in steps}
 

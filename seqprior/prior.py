@@ -127,5 +127,6 @@ class Prior:
 
     def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int = 0, **kw) -> Motion:
         """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
-        from .reconstruct import reconstruct
-        return reconstruct(self, keypoints, camera, steps=steps or self.diffusion.sample_steps, seed=seed, **kw)
+        from .reconstruct import ReconstructConfig, reconstruct
+        cfg = kw.pop("cfg", ReconstructConfig())
+        return reconstruct(self, keypoints, camera, steps=steps or cfg.steps, seed=seed, cfg=cfg, **kw)

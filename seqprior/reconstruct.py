@@ -22,15 +22,17 @@ from .windows import blend_windows, split_windows, window_starts
 
 @dataclass(frozen=True)
 class ReconstructConfig:
+    steps: int = 10                  # denoising steps when the caller gives none (with 2 hypotheses
+                                     # per window, 10 steps measured as good as 20 on held-out clips)
     overlap: float = 0.25            # fraction of a window shared with the next
     guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
     guidance_t_max: float = 0.8      # guide only below this diffusion time
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
-    refine_iters: int = 120          # refinement: steps on everything (0 = the prior's output only)
+    refine_iters: int = 100          # refinement: steps on everything (0 = the prior's output only)
     refine_anchor: float = 0.2       # weight keeping the refinement close to the prior's motion
-    refine_lr: float = 0.04          # Adam step of the refinement on everything
-    hypotheses: int = 4              # samples per window; the one that best explains the 2D is kept
+    refine_lr: float = 0.05          # Adam step of the refinement on everything
+    hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
 
 
