@@ -174,15 +174,25 @@ def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, 
 
 # ------------------------------------------------------------------------------------ the stages
 
-def _adam(params: list[Tensor], lr: float, iters: int, closure) -> None:
-    """Adam with a cosine decay to 10 % of ``lr``; closure() returns the scalar loss."""
-    opt = torch.optim.Adam(params, lr=lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.1 + 0.45 * (1 + math.cos(math.pi * i / max(iters, 1))))
-    for _ in range(iters):
-        opt.zero_grad(set_to_none=True)
-        closure().backward()
-        opt.step()
-        sched.step()
+def _adam(params: list[Tensor], lr: float, iters: int, closure, betas: tuple[float, float] = (0.9, 0.999),
+          eps: float = 1e-8) -> None:
+    """Adam with a cosine decay to 10 % of ``lr``; closure() returns the scalar loss. The same update as
+    torch.optim.Adam, written out because constructing a torch.optim optimiser imports torch._dynamo
+    (about 2 s per process in torch 2.13, more than a short clip's whole fit)."""
+    b1, b2 = betas
+    m = [torch.zeros_like(p) for p in params]
+    v = [torch.zeros_like(p) for p in params]
+    for i in range(iters):
+        step_lr = lr * (0.1 + 0.45 * (1 + math.cos(math.pi * i / max(iters, 1))))
+        grads = torch.autograd.grad(closure(), params, allow_unused=True)
+        with torch.no_grad():
+            for p, g, mi, vi in zip(params, grads, m, v):
+                if g is None:
+                    g = torch.zeros_like(p)
+                mi.lerp_(g, 1 - b1)
+                vi.mul_(b2).addcmul_(g, g, value=1 - b2)
+                denom = (vi / (1 - b2 ** (i + 1))).sqrt_().add_(eps)
+                p.addcdiv_(mi, denom, value=-step_lr / (1 - b1 ** (i + 1)))
 
 
 def fit_root(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, local: Tensor,
