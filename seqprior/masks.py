@@ -8,19 +8,13 @@ from .motion import FEATURE_DIM, ROOT_POS, ROOT_ROT, feature_joint_mask
 from .skeleton import NUM_JOINTS
 
 
-def known_to_feature_mask(known: Tensor, frames: int) -> Tensor:
-    """The API's ``known`` mask -> feature mask. (T,) frames or (T, 22) joints, True = keep -> (T, D) bool."""
-    if known.shape == (frames,):
-        return known[:, None].expand(frames, FEATURE_DIM).clone()
-    if known.shape == (frames, NUM_JOINTS):
-        return feature_joint_mask(known)
-    raise ValueError(f"known mask must be ({frames},) or ({frames}, {NUM_JOINTS}), got {tuple(known.shape)}")
-
-
 def known_to_joint_mask(known: Tensor, frames: int) -> Tensor:
-    """The API's ``known`` mask -> per joint. (T,) frames or (T, 22) joints -> (T, 22) bool."""
-    known_to_feature_mask(known, frames)  # same shape checks
-    return known[:, None].expand(frames, NUM_JOINTS).clone() if known.dim() == 1 else known.clone()
+    """The API's ``known`` mask -> per joint. (T,) frames or (T, 22) joints, True = keep -> (T, 22) bool."""
+    if known.shape == (frames,):
+        return known[:, None].expand(frames, NUM_JOINTS).clone()
+    if known.shape == (frames, NUM_JOINTS):
+        return known.clone()
+    raise ValueError(f"known mask must be ({frames},) or ({frames}, {NUM_JOINTS}), got {tuple(known.shape)}")
 
 
 def sample_known_masks(B: int, T: int, p_known: float, generator: torch.Generator) -> Tensor:

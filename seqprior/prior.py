@@ -10,9 +10,9 @@ from .camera import Camera
 from .checkpoint import CheckpointError, load_checkpoint
 from .cleanup import close_seams, lock_feet, plant_feet
 from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainting
-from .masks import known_to_feature_mask, known_to_joint_mask
+from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
-from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion
+from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion, feature_joint_mask
 from .skeleton import ASSETS
 from .windows import split_windows, window_starts
 
@@ -100,7 +100,8 @@ class Prior:
         """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
         known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly."""
         T = motion.frames
-        mask = known_to_feature_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)
+        joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
+        mask = feature_joint_mask(joints)                                                     # (B, T, D)
         x0 = motion.features().detach().cpu().float()
         shift = self._virtual_camera_shift(x0, mask)
         x = x0.clone()
@@ -109,7 +110,6 @@ class Prior:
         y[..., ROOT_POS] += shift
         y = torch.where(mask, x0, y)
         scales = motion.scales.cpu()
-        joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)
         out = close_seams(Motion.from_features(y, scales, motion.fps), Motion.from_features(x0, scales, motion.fps),
                           joints)
         free = ~joints[..., 0]
@@ -127,6 +127,5 @@ class Prior:
 
     def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int = 0, **kw) -> Motion:
         """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
-        from .reconstruct import ReconstructConfig, reconstruct
-        cfg = kw.pop("cfg", ReconstructConfig())
-        return reconstruct(self, keypoints, camera, steps=steps or cfg.steps, seed=seed, cfg=cfg, **kw)
+        from .reconstruct import reconstruct
+        return reconstruct(self, keypoints, camera, steps=steps, seed=seed, **kw)

@@ -90,10 +90,11 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig)
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor)
 
 
-def reconstruct(prior, keypoints, camera: Camera, steps: int = 20, seed: int = 0,
+def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int = 0,
                 cfg: ReconstructConfig = ReconstructConfig()) -> Motion:
     """Keypoints (P tracks) -> Motion batch of P in the world frame (ground y = 0, camera at
-    (0, camera_height, 0)), at the input's fps."""
+    (0, camera_height, 0)), at the input's fps. ``steps`` None: ``cfg.steps``."""
+    steps = steps or cfg.steps
     fps = float(keypoints.fps or 30.0)
     rays, vis = observation_rays(keypoints.canonical().float(), camera)
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg), fps=fps)
