@@ -290,8 +290,24 @@ def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales
             + cfg.w_floor * floor_penalty(pos, ground, foot_clearance(scales), cfg.floor_tau))
 
 
+@dataclass(frozen=True)
+class JointTargets:
+    """Root-relative 3D joint positions to pull the fit towards (e.g. a lifter's): joints (B, T, 22, 3)
+    gravity-view metres, weight (B, T, 22) >= 0 per joint and frame, and the term's overall weight
+    (per squared metre of the weighted mean)."""
+    joints: Tensor
+    weight: Tensor
+    scale: float
+
+
+def joint_target_penalty(pos: Tensor, targets: JointTargets) -> Tensor:
+    """Weighted mean squared distance of root-relative joints pos (B, T, 22, 3) to the targets' (scalar)."""
+    e = ((pos - pos[..., :1, :]) - targets.joints).square().sum(-1)            # (B, T, 22)
+    return (targets.weight * e).sum() / targets.weight.sum().clamp(min=1e-6)
+
+
 def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
-            anchor: Motion | None, anchor_weight: float) -> Motion:
+            anchor: Motion | None, anchor_weight: float, targets: JointTargets | None = None) -> Motion:
     """Stage 2: everything, with the temporal terms. ``start`` gives the initial values (gravity-view)."""
     root = start.root_pos.clone().requires_grad_(True)
     r6 = matrix_to_rot6d(start.rot).clone().requires_grad_(True)
@@ -311,6 +327,8 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
                  + _regularisers(cfg, pos, local, r6, scales, ground, fps))
         if target is not None and anchor_weight > 0:
             total = total + anchor_weight * (matrix_to_rot6d(local).flatten(-2) - target).square().sum(-1).mean()
+        if targets is not None:
+            total = total + targets.scale * joint_target_penalty(pos, targets)
         return total
 
     _adam([root, r6, logits, ground], cfg.lr[1], cfg.iterations[1], loss)
@@ -332,11 +350,13 @@ def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitCo
 
 
 def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = None,
-        anchor_weight: float = 0.0, generator: torch.Generator | None = None) -> Motion:
+        anchor_weight: float = 0.0, generator: torch.Generator | None = None,
+        targets: JointTargets | None = None) -> Motion:
     """Fit the skeleton to a ``Keypoints`` track set (P persons). Returns a world-frame Motion
     (batch = persons, ground at y = 0, the camera at height -ground) with contacts from foot height
-    and speed. ``init``: an initial world-frame motion (B = P) to start from and, with
-    ``anchor_weight`` > 0, stay close to (features distance). Same inputs and generator, same output."""
+    and speed. ``init``: an initial gravity-view motion (B = P) to start from and, with
+    ``anchor_weight`` > 0, stay close to (features distance); ``targets``: root-relative joints to pull
+    stage 2 towards. Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
     fmt = load_format(kp.format)
     fps = float(kp.fps or 30.0)
@@ -350,7 +370,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         scales[:, 1:] = scales[:, 1:].clamp(*SCALE_RANGE)
         start = replace(init, root_pos=init.root_pos.float() + shift, rot=init.rot.float(), scales=scales, fps=fps)
         anchor = start
-    gv = fit_all(obs, fmt, cam, cfg, fps, start, anchor, anchor_weight)
+    gv = fit_all(obs, fmt, cam, cfg, fps, start, anchor, anchor_weight, targets)
     return place_on_ground(gv)
 
 

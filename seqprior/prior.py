@@ -10,6 +10,7 @@ from .camera import Camera
 from .checkpoint import CheckpointError, load_checkpoint
 from .cleanup import close_seams, lock_feet, plant_feet
 from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainting
+from .lifter import Lifter, load_lifter
 from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
 from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion, feature_joint_mask
@@ -24,8 +25,10 @@ VIRTUAL_CAMERA_DISTANCE = 4.5  # m
 class Prior:
     """A trained denoiser with its feature statistics and configs."""
 
-    def __init__(self, model: Denoiser, stats: FeatureStats, diffusion: DiffusionConfig, device="cpu"):
+    def __init__(self, model: Denoiser, stats: FeatureStats, diffusion: DiffusionConfig, device="cpu",
+                 lifter: Lifter | None = None):
         self.model = model.eval().requires_grad_(False)
+        self.lifter = None if lifter is None else lifter.to(device).eval().requires_grad_(False)
         self.stats = FeatureStats(stats.mean.to(device), stats.std.to(device))
         self.diffusion = diffusion
         self.device = torch.device(device)
@@ -47,7 +50,8 @@ class Prior:
             raise CheckpointError(f"{path or DEFAULT_CHECKPOINT}: weights do not match the model its config "
                                   "describes (made by another seqprior version?)") from None
         stats = FeatureStats(ck["stats"]["mean"].float(), ck["stats"]["std"].float())
-        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device)
+        lifter = load_lifter(ck["lifter"], path or DEFAULT_CHECKPOINT) if "lifter" in ck else None
+        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device, lifter)
 
     # -- core: denoise a batch of windows -------------------------------------------------------------
     def denoise_windows(self, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor, steps: int,

@@ -1,9 +1,12 @@
 """Reconstruction: 2D keypoint tracks -> 3D world motion by conditional masked inpainting.
 
-keypoints -> canonical gravity-view rays with visibility -> overlapping windows of every track, all in
-one batch -> few-step DDIM with reprojection guidance on the x0 estimate -> blend overlaps ->
-(optional) a short robust refinement of the blended motion against the 2D (bone scales estimated
-here) anchored to the prior's output -> ground from foot contacts -> world frame, ground at y = 0.
+keypoints -> canonical gravity-view rays with visibility -> (with a lifter in the checkpoint) the
+lifter's root-relative joints of every frame -> overlapping windows of every track, all in one batch
+-> few-step DDIM (optional reprojection guidance on the x0 estimate), several hypotheses per window,
+the one closest to the lifter's joints where they are seen (else to the 2D) kept -> blend overlaps
+-> a short robust refinement of the blended motion against the 2D (bone scales estimated here)
+anchored to the prior's output and pulled to the lifter's seen joints -> ground from foot contacts
+-> world frame, ground at y = 0. Hidden joints and empty frames come from the prior alone.
 """
 from __future__ import annotations
 
@@ -14,8 +17,10 @@ from torch import Tensor
 
 from .camera import Camera
 from .cleanup import plant_feet
+from .keypoint_formats import CANONICAL
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion
+from .skeleton import NUM_JOINTS, SKELETON
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
 
@@ -34,6 +39,8 @@ class ReconstructConfig:
     refine_lr: float = 0.05          # Adam step of the refinement on everything
     hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
+    lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
+                                     # their keypoints are seen (per squared metre; 0 = off)
 
 
 def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
@@ -63,9 +70,19 @@ def _guidance(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
     return lambda den: with_x0_guidance(den, loss, cfg.guidance_scale, t_max=cfg.guidance_t_max)
 
 
-def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: ReconstructConfig) -> Tensor:
+def target_distances(x: Tensor, targets) -> Tensor:
+    """Visibility-weighted squared distance of the root-relative joints of features x (B, T, D) to
+    ``fit.JointTargets`` of the same windows (joints (B, T, 22, 3)). -> (B,) sums, squared metres."""
+    pos = fk_features(x, torch.ones(x.shape[0], 4))[0]
+    return (targets.weight * ((pos - pos[..., :1, :]) - targets.joints).square().sum(-1)).flatten(1).sum(1)
+
+
+def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: ReconstructConfig,
+                 targets=None) -> Tensor:
     """Windows of every track in one batch, denoised and blended. rays (P, T, 25, 3), vis (P, T, 25)
-    -> features (P, T, D) in the gravity-view frame."""
+    -> features (P, T, D) in the gravity-view frame. Of ``cfg.hypotheses`` samples per window the one
+    closest to ``targets`` (``fit.JointTargets`` of the whole tracks, e.g. the lifter's) is kept, or
+    without targets the one with the lowest robust ray error."""
     P, T = vis.shape[:2]
     W = prior.window
     starts = window_starts(T, W, max(1, round(W * (1 - cfg.overlap))))
@@ -76,18 +93,48 @@ def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: R
     guide = _guidance(prior, r.to(prior.device), v.to(prior.device), cfg) if cfg.guidance_scale > 0 else None
     y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, torch.Generator().manual_seed(seed), guide).cpu()
     if H > 1:
-        err = robust_ray_errors(y, r, v, torch.ones(y.shape[0], 4), cfg.guidance_sigma).reshape(-1, H)
+        if targets is None:
+            err = robust_ray_errors(y, r, v, torch.ones(y.shape[0], 4), cfg.guidance_sigma)
+        else:
+            win = lambda a: split_windows(a, starts, W).repeat_interleave(H, 0)  # noqa: E731
+            err = target_distances(y, replace(targets, joints=win(targets.joints), weight=win(targets.weight)))
+        err = err.reshape(-1, H)
         y = y.reshape(-1, H, W, FEATURE_DIM)[torch.arange(err.shape[0]), err.argmin(1)]   # (P*N, W, D)
     return blend_windows(y, starts, T, W)
 
 
-def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig) -> Motion:
+def joint_visibility(vis: Tensor) -> Tensor:
+    """How well each joint is seen: the best visibility of the canonical keypoints on it or on its
+    children (a hip is seen through its knee), else the frame's mean. (..., 25) -> (..., 22)."""
+    A = torch.zeros(NUM_JOINTS, len(CANONICAL.joints), dtype=vis.dtype)
+    for k, j in enumerate(CANONICAL.joints):
+        A[j, k] = 1
+        if j > 0:
+            A[SKELETON.parents[j], k] = 1
+    best = (vis[..., None, :] * A).amax(-1)                                      # (..., 22)
+    return torch.where(A.sum(-1) > 0, best, vis.mean(-1, keepdim=True).expand_as(best))
+
+
+def lift_targets(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
+    """The lifter's root-relative joints for every frame of every track, weighted by how well each
+    joint is seen (``fit.JointTargets`` with scale ``cfg.lift_weight``); None without a lifter.
+    rays (P, T, 25, 3), vis (P, T, 25)."""
+    from .fit import JointTargets
+    if getattr(prior, "lifter", None) is None:
+        return None
+    with torch.no_grad():
+        joints = prior.lifter(rays.to(prior.device), vis.to(prior.device)).cpu()    # (P, T, 22, 3)
+    return JointTargets(joints, joint_visibility(vis.clamp(0, 1)), cfg.lift_weight)
+
+
+def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
-    the prior's output (this is where the bone scales are estimated). Returns a world-frame motion."""
+    the prior's output (this is where the bone scales are estimated) and, given ``targets``
+    (``fit.JointTargets``), pulled towards those joints. Returns a world-frame motion."""
     from .fit import FitConfig, fit
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr))
-    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor)
+    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor, targets=targets)
 
 
 def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int = 0,
@@ -97,9 +144,10 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     steps = steps or cfg.steps
     fps = float(keypoints.fps or 30.0)
     rays, vis = observation_rays(keypoints.canonical().float(), camera)
-    motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg), fps=fps)
+    targets = lift_targets(prior, rays, vis, cfg)
+    motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if cfg.refine_iters > 0:
-        motion = refine(motion, keypoints, camera, cfg)
+        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:
         from .fit import place_on_ground
         motion = place_on_ground(motion)

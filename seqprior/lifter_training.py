@@ -1,0 +1,175 @@
+"""Training the lifter (``seqprior.lifter``) on the prior's data pipeline, and attaching it to a prior.
+
+A lifter run is its own small config file: ``{"lifter": {...}, "train": {...}, "data": {...}}``, each
+section optional, overriding ``LifterRun``'s defaults field by field (the data section overrides the
+``small`` preset's DataConfig). Checkpoints are self-describing like the prior's, and resumable.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from .checkpoint import load_checkpoint, save_checkpoint
+from .lifter import Lifter, LifterConfig, lifter_loss
+from .losses import fk_features
+from .progress import Progress
+
+
+@dataclass(frozen=True)
+class LifterTrainConfig:
+    steps: int = 4000
+    lr: float = 1e-3
+    min_lr_ratio: float = 0.05       # cosine decay to lr * min_lr_ratio
+    warmup: int = 200
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    stats_batches: int = 8           # batches for the 2D normalisation statistics
+    val_every: int = 1000
+    val_windows: int = 64
+    ckpt_every: int = 200
+    seed: int = 0
+
+
+def _default_data():
+    from .config import get_preset
+    return get_preset("small").data
+
+
+@dataclass(frozen=True)
+class LifterRun:
+    lifter: LifterConfig = field(default_factory=LifterConfig)
+    train: LifterTrainConfig = field(default_factory=LifterTrainConfig)
+    data: object = field(default_factory=_default_data)     # seqprior.data.DataConfig
+
+    def to_dict(self) -> dict:
+        return {"lifter": asdict(self.lifter), "train": asdict(self.train), "data": asdict(self.data)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LifterRun":
+        from .config import _override
+        base = cls()
+        unknown = set(d) - {"lifter", "train", "data"}
+        if unknown:
+            raise ValueError(f"lifter config: unknown sections {sorted(unknown)}")
+        return cls(**{k: _override(getattr(base, k), d.get(k, {})) for k in ("lifter", "train", "data")})
+
+
+def load_lifter_run(path: str | Path) -> LifterRun:
+    try:
+        return LifterRun.from_dict(json.loads(Path(path).read_text()))
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: cannot read lifter config ({e})") from None
+
+
+def lifter_lr(step: int, tc: LifterTrainConfig) -> float:
+    warm = min(1.0, (step + 1) / max(1, tc.warmup))
+    frac = min(1.0, step / max(1, tc.steps))
+    return tc.lr * warm * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+def lifter_targets(batch) -> torch.Tensor:
+    """Root-relative joints (B, T, 22, 3) of a training batch's clean motion."""
+    pos = fk_features(batch.x0, batch.scales)[0]
+    return pos - pos[..., :1, :]
+
+
+@torch.no_grad()
+def validate_lifter(model: Lifter, batches: dict) -> dict:
+    """Root-relative MPJPE (mm) of the lifter on validation batches, per source."""
+    model.eval()
+    out = {}
+    for name, group in batches.items():
+        errs = [float((model(b.rays, b.vis) - lifter_targets(b)).norm(dim=-1).mean()) * 1000 for b in group]
+        out[f"val_{name}_mpjpe_mm"] = sum(errs) / len(errs)
+    model.train()
+    return out
+
+
+class LifterTrainer:
+    """Model, optimiser, data and RNG state of a lifter run; ``run()`` trains to ``train.steps``."""
+
+    def __init__(self, run: LifterRun, out_dir: str | Path, resume: bool = False, log=print):
+        from .data import TrainingData, validation_batches
+        self.r, self.out, self.log = run, Path(out_dir), log
+        tc = run.train
+        torch.manual_seed(tc.seed)
+        self.model = Lifter(run.lifter)
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+        self.data = TrainingData(run.data, seed=tc.seed + 1)
+        self.step, self.history = 0, {"step": [], "loss": [], "val": []}
+        if resume and (self.out / "last.pt").exists():
+            self._load(self.out / "last.pt")
+        else:
+            stats = [self.data.batch(torch.Generator().manual_seed(12345 + i)) for i in range(tc.stats_batches)]
+            self.model.set_condition_stats(torch.cat([b.rays for b in stats]), torch.cat([b.vis for b in stats]))
+        self.val = validation_batches(run.data, tc.val_windows, seed=987654)
+
+    def _load(self, path: Path) -> None:
+        ck = load_checkpoint(path)
+        if _without_steps(ck["config"]) != _without_steps(self.r.to_dict()):
+            raise ValueError(f"{path}: --resume with a different lifter config (only steps may change)")
+        self.model.load_state_dict(ck["lifter"]["weights"])
+        self.opt.load_state_dict(ck["optimizer"])
+        self.step, self.history = int(ck["step"]), ck["history"]
+        self.data.set_state(ck["rng"]["data"])
+        torch.set_rng_state(ck["rng"]["torch"])
+        self.log(f"resumed from {path} at step {self.step}")
+
+    def save(self) -> None:
+        save_checkpoint(self.out / "last.pt", {
+            "config": self.r.to_dict(), "step": self.step, "history": self.history,
+            "lifter": {"config": self.r.lifter.to_dict(), "weights": self.model.state_dict()},
+            "optimizer": self.opt.state_dict(),
+            "rng": {"data": self.data.get_state(), "torch": torch.get_rng_state()}})
+
+    def run(self, stop_at: int | None = None) -> dict:
+        """Train to ``train.steps`` (or stop at ``stop_at``, as a kill would; for tests)."""
+        tc = self.r.train
+        self.out.mkdir(parents=True, exist_ok=True)
+        stream, loss = self.data.batches(workers=1), float("nan")
+        with Progress(tc.steps, "lifter", start=self.step) as bar:
+            while self.step < min(tc.steps, stop_at or tc.steps):
+                t0 = time.time()
+                for g in self.opt.param_groups:
+                    g["lr"] = lifter_lr(self.step, tc)
+                b = next(stream)
+                value = lifter_loss(self.model(b.rays, b.vis), lifter_targets(b))
+                self.opt.zero_grad(set_to_none=True)
+                value.backward()
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)
+                self.opt.step()
+                self.step += 1
+                loss = float(value.detach())
+                self.history["step"].append(self.step)
+                self.history["loss"].append(loss)
+                bar.update(1, loss_mm=loss * 1000, s_per_step=time.time() - t0)
+                if self.step % tc.val_every == 0 or self.step == tc.steps:
+                    v = validate_lifter(self.model, self.val)
+                    self.history["val"].append({"step": self.step, **v})
+                    self.log(f"step {self.step}: " + json.dumps(v))
+                if self.step % tc.ckpt_every == 0 or self.step == tc.steps:
+                    self.save()
+        return {"step": self.step, "loss": loss, **(self.history["val"][-1] if self.history["val"] else {})}
+
+
+def _without_steps(config: dict) -> dict:
+    return {**config, "train": {k: v for k, v in config["train"].items() if k != "steps"}}
+
+
+def attach_lifter(prior_path: str | Path, lifter_path: str | Path, dst: str | Path | None = None,
+                  half: bool = True) -> int:
+    """Write a prior checkpoint that carries the lifter of a lifter run (fp16 if ``half``), to ``dst``
+    (default: over ``prior_path``, atomically). Returns the file size in bytes."""
+    prior, run = load_checkpoint(prior_path), load_checkpoint(lifter_path)
+    if "lifter" not in run:
+        raise ValueError(f"{lifter_path}: not a lifter checkpoint")
+    w = {k: (v.half() if half and v.is_floating_point() else v) for k, v in run["lifter"]["weights"].items()}
+    prior["lifter"] = {"config": run["lifter"]["config"], "weights": w, "step": run.get("step")}
+    dst = Path(dst or prior_path)
+    save_checkpoint(dst, {k: v for k, v in prior.items() if k not in ("schema_version", "kind")})
+    return dst.stat().st_size

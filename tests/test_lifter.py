@@ -1,0 +1,126 @@
+"""The lifter: shapes and root at the origin, a tiny overfit, resume, attaching to a prior, its use in
+reconstruction (visibility weights, the joint-target term of the fit)."""
+import torch
+
+from seqprior.checkpoint import load_checkpoint
+from seqprior.config import get_preset, with_overrides
+from seqprior.data import TrainingData
+from seqprior.fit import JointTargets, joint_target_penalty
+from seqprior.lifter import Lifter, LifterConfig, lifter_loss
+from seqprior.lifter_training import LifterRun, LifterTrainConfig, LifterTrainer, attach_lifter, lifter_targets
+from seqprior.prior import Prior
+from seqprior.reconstruct import joint_visibility
+from seqprior.training import Trainer
+
+TINY = LifterConfig(width=32, dilations=(1, 2), dropout=0.0)
+
+
+def _run(steps=4):
+    data = with_overrides(get_preset("tiny"), data={"batch_size": 4}).data
+    return LifterRun(TINY, LifterTrainConfig(steps=steps, warmup=1, val_every=100, ckpt_every=2, val_windows=4,
+                                             stats_batches=1), data)
+
+
+def test_output_shape_root_at_origin_and_any_length():
+    torch.manual_seed(0)
+    m = Lifter(TINY)
+    torch.nn.init.normal_(m.out.weight)
+    for T in (1, 7, 40):
+        rays = torch.nn.functional.normalize(torch.randn(2, T, 25, 3) + torch.tensor([0, 0, 4.0]), dim=-1)
+        out = m(rays, torch.ones(2, T, 25))
+        assert out.shape == (2, T, 22, 3) and torch.isfinite(out).all()
+        assert out[..., 0, :].abs().max() == 0
+
+
+def test_tiny_overfit_reduces_loss():
+    batch = TrainingData(get_preset("tiny").data, seed=0).batch(torch.Generator().manual_seed(0))
+    torch.manual_seed(0)
+    m = Lifter(TINY)
+    m.set_condition_stats(batch.rays, batch.vis)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss = lifter_loss(m(batch.rays, batch.vis), lifter_targets(batch))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert sum(losses[-5:]) < 0.6 * sum(losses[:5])
+
+
+def test_resume_matches_uninterrupted_and_attach_loads_with_the_prior(tmp_path):
+    quiet = dict(log=lambda *a: None)
+    full = LifterTrainer(_run(), tmp_path / "full", **quiet)
+    full.run()
+    killed = LifterTrainer(_run(), tmp_path / "killed", **quiet)
+    killed.run(stop_at=2)
+    resumed = LifterTrainer(_run(), tmp_path / "killed", resume=True, **quiet)
+    assert resumed.step == 2
+    resumed.run()
+    for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b)
+    p = with_overrides(get_preset("tiny"), train={"steps": 1, "ckpt_every": 1, "val_every": 100})
+    Trainer(p, tmp_path / "prior", device="cpu", **quiet).run()
+    attach_lifter(tmp_path / "prior" / "last.pt", tmp_path / "full" / "last.pt", tmp_path / "both.pt")
+    assert "lifter" in load_checkpoint(tmp_path / "both.pt")
+    prior = Prior.load(tmp_path / "both.pt")
+    assert prior.lifter is not None and Prior.load(tmp_path / "prior" / "last.pt").lifter is None
+    for a, b in zip(prior.lifter.state_dict().values(), full.model.state_dict().values()):
+        assert torch.allclose(a, b.float(), atol=1e-2, rtol=1e-2)     # fp16 storage
+
+
+def test_joint_visibility_follows_the_keypoints():
+    vis = torch.ones(3, 25)
+    vis[1, [13, 14, 19, 20, 21]] = 0        # left knee, ankle and foot keypoints
+    jv = joint_visibility(vis)
+    assert jv.shape == (3, 22)
+    from seqprior.skeleton import JOINT_NAMES
+    for name in ("left_knee", "left_ankle", "left_foot"):
+        assert jv[1, JOINT_NAMES.index(name)] == 0 and jv[0, JOINT_NAMES.index(name)] == 1
+    assert jv[1, JOINT_NAMES.index("right_knee")] == 1
+    assert joint_visibility(torch.zeros(2, 25)).abs().sum() == 0
+
+
+def test_joint_target_penalty_zero_at_target_and_finite_gradient():
+    pos = torch.randn(2, 5, 22, 3, dtype=torch.float64)
+    rel = pos - pos[..., :1, :]
+    t = JointTargets(rel, torch.ones(2, 5, 22, dtype=torch.float64), 1.0)
+    assert joint_target_penalty(pos + 3.0, t) < 1e-20        # root-relative: translation free
+    moved = pos.clone().requires_grad_(True)
+    v = joint_target_penalty(moved + 0.1 * torch.randn_like(pos), t)
+    v.backward()
+    assert v > 0 and torch.isfinite(moved.grad).all()
+    zero_w = JointTargets(rel + 1.0, torch.zeros(2, 5, 22, dtype=torch.float64), 1.0)
+    assert joint_target_penalty(pos, zero_w) == 0
+
+
+def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_path):
+    from dataclasses import replace
+
+    from seqprior.checkpoint import save_checkpoint
+    from seqprior.reconstruct import ReconstructConfig, lift_targets, observation_rays
+    from tests.test_prior import _keypoints
+    torch.manual_seed(0)
+    lifter = Lifter(TINY)
+    torch.nn.init.normal_(lifter.out.weight, std=0.05)
+    ck = load_checkpoint(tiny_checkpoint)
+    ck["lifter"] = {"config": TINY.to_dict(), "weights": lifter.state_dict()}
+    save_checkpoint(tmp_path / "with_lifter.pt", {k: v for k, v in ck.items() if k not in ("schema_version", "kind")})
+    prior = Prior.load(tmp_path / "with_lifter.pt")
+    kp, cam = _keypoints(20, persons=1)
+    kp.data[:, 5] = 0                                             # an empty frame: weight 0 there
+    rays, vis = observation_rays(kp.canonical().float(), cam)
+    targets = lift_targets(prior, rays, vis, ReconstructConfig())
+    assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
+    dist = []
+    for w in (0.0, 200.0):
+        cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40)
+        out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
+        assert torch.isfinite(out.joint_positions()).all()
+        j = out.fk()[0].detach()
+        # compare in the gravity view (world differs by a vertical shift only): root-relative joints
+        d = ((j - j[..., :1, :]) - targets.joints).norm(dim=-1)[0, [0, 1, 2, 3, 4, 6, 7, 8, 9]]
+        dist.append(float(d.mean()))
+    assert dist[1] < 0.8 * dist[0]
+    again = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
+    assert torch.equal(again.joint_positions(), out.joint_positions())

@@ -1,0 +1,50 @@
+"""seqprior-train-lifter: train the lifter (2D -> root-relative 3D joints) and attach it to a prior.
+Thin: parses flags, fills the configs, calls the library."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="seqprior-train-lifter", description=__doc__)
+    ap.add_argument("--config", type=Path, help="JSON: {'lifter': {...}, 'train': {...}, 'data': {...}}")
+    ap.add_argument("--out", type=Path, required=True, help="run folder: last.pt, log")
+    ap.add_argument("--steps", type=int, help="total training steps (overrides the config)")
+    ap.add_argument("--bvh", type=Path, help="mix in every .bvh below this folder (retargeted)")
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--attach", type=Path, metavar="PRIOR.pt",
+                    help="when done, write the lifter into this prior checkpoint (in place)")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from dataclasses import replace
+    from seqprior.checkpoint import CheckpointError, load_checkpoint
+    from seqprior.lifter_training import LifterRun, LifterTrainer, attach_lifter, load_lifter_run
+    try:
+        run = load_lifter_run(args.config) if args.config else LifterRun()
+        if args.bvh is not None and not args.bvh.is_dir():
+            raise ValueError(f"{args.bvh}: --bvh is not a folder")
+        if args.attach is not None:
+            load_checkpoint(args.attach)           # fail now, not after the training
+        run = replace(run, train=replace(run.train, steps=args.steps or run.train.steps),
+                      data=replace(run.data, bvh_dir=str(args.bvh.resolve())) if args.bvh else run.data)
+        trainer = LifterTrainer(run, args.out, resume=args.resume)
+    except (ValueError, CheckpointError) as e:
+        print(f"seqprior-train-lifter: {e}", file=sys.stderr)
+        return 2
+    (args.out / "config.json").parent.mkdir(parents=True, exist_ok=True)
+    (args.out / "config.json").write_text(json.dumps(run.to_dict(), indent=1))
+    print(json.dumps(trainer.run()))
+    if args.attach:
+        size = attach_lifter(args.attach, args.out / "last.pt")
+        print(f"attached the lifter to {args.attach} ({size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
