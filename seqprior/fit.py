@@ -307,7 +307,7 @@ def joint_target_penalty(pos: Tensor, targets: JointTargets) -> Tensor:
 
 
 def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
-            anchor: Motion | None, anchor_weight: float, targets: JointTargets | None = None) -> Motion:
+            anchor: Motion | None, anchor_weight: float | Tensor, targets: JointTargets | None = None) -> Motion:
     """Stage 2: everything, with the temporal terms. ``start`` gives the initial values (gravity-view)."""
     root = start.root_pos.clone().requires_grad_(True)
     r6 = matrix_to_rot6d(start.rot).clone().requires_grad_(True)
@@ -316,7 +316,8 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
     overall = start.scales[:, :1]
     norm = kp[..., 2].sum().clamp(min=1.0)
     # the anchor holds the initial poses (all rotations), not the root positions: depth comes from the 2D
-    target = None if anchor is None else anchor.features()[..., ROTATIONS]
+    target = None if anchor is None else anchor.features()[..., ROTATIONS].unflatten(-1, (NUM_JOINTS, 6))
+    aw = torch.as_tensor(anchor_weight, dtype=kp.dtype).expand(*start.rot.shape[:3])     # (B, T, 22)
 
     def loss() -> Tensor:
         scales = _scales(logits, overall)
@@ -325,8 +326,8 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
         markers = marker_positions(pos, glob, fmt, overall.expand(-1, pos.shape[1]))
         total = (reprojection(markers, kp, cam, cfg.sigma_px).sum() / norm
                  + _regularisers(cfg, pos, local, r6, scales, ground, fps))
-        if target is not None and anchor_weight > 0:
-            total = total + anchor_weight * (matrix_to_rot6d(local).flatten(-2) - target).square().sum(-1).mean()
+        if target is not None and bool((aw > 0).any()):
+            total = total + (aw * (matrix_to_rot6d(local) - target).square().sum(-1)).sum(-1).mean()
         if targets is not None:
             total = total + targets.scale * joint_target_penalty(pos, targets)
         return total
@@ -350,12 +351,13 @@ def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitCo
 
 
 def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = None,
-        anchor_weight: float = 0.0, generator: torch.Generator | None = None,
+        anchor_weight: float | Tensor = 0.0, generator: torch.Generator | None = None,
         targets: JointTargets | None = None) -> Motion:
     """Fit the skeleton to a ``Keypoints`` track set (P persons). Returns a world-frame Motion
     (batch = persons, ground at y = 0, the camera at height -ground) with contacts from foot height
     and speed. ``init``: an initial gravity-view motion (B = P) to start from and, with
-    ``anchor_weight`` > 0, stay close to (features distance); ``targets``: root-relative joints to pull
+    ``anchor_weight`` > 0 (a number, or per joint and frame (B, T, 22)), stay close to (distance of
+    the 6D rotations); ``targets``: root-relative joints to pull
     stage 2 towards. Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
     fmt = load_format(kp.format)

@@ -36,6 +36,8 @@ class ReconstructConfig:
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
     refine_iters: int = 100          # refinement: steps on everything (0 = the prior's output only)
     refine_anchor: float = 0.2       # weight keeping the refinement close to the prior's motion
+    refine_anchor_hidden: float = 0.0  # added to it for joints not seen (scaled by 1 - visibility):
+                                     # where there is no 2D, the prior's pose is all there is
     refine_lr: float = 0.05          # Adam step of the refinement on everything
     hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
@@ -127,14 +129,19 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
     return JointTargets(joints, joint_visibility(vis.clamp(0, 1)), cfg.lift_weight)
 
 
-def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
+def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None,
+           vis: Tensor | None = None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
     the prior's output (this is where the bone scales are estimated) and, given ``targets``
-    (``fit.JointTargets``), pulled towards those joints. Returns a world-frame motion."""
+    (``fit.JointTargets``), pulled towards those joints; with ``vis`` (P, T, 25) the anchor is
+    stronger on joints not seen (``refine_anchor_hidden``). Returns a world-frame motion."""
     from .fit import FitConfig, fit
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr))
-    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor, targets=targets)
+    anchor = cfg.refine_anchor
+    if vis is not None and cfg.refine_anchor_hidden > 0:
+        anchor = anchor + cfg.refine_anchor_hidden * (1 - joint_visibility(vis.clamp(0, 1)))   # (P, T, 22)
+    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
 
 
 def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int = 0,
@@ -147,7 +154,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     targets = lift_targets(prior, rays, vis, cfg)
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if cfg.refine_iters > 0:
-        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
+        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None, vis)
     else:
         from .fit import place_on_ground
         motion = place_on_ground(motion)
