@@ -4,8 +4,9 @@ keypoints -> canonical gravity-view rays with visibility -> (with a lifter in th
 lifter's root-relative joints of every frame -> overlapping windows of every track, all in one batch
 -> few-step DDIM (optional reprojection guidance on the x0 estimate), several hypotheses per window,
 the one closest to the lifter's joints where they are seen (else to the 2D) kept -> blend overlaps
--> a short robust refinement of the blended motion against the 2D (bone scales estimated here)
-anchored to the prior's output and pulled to the lifter's seen joints -> ground from foot contacts
+-> the seen joints moved most of the way to the lifter's, the skeleton re-aimed through them -> a short
+robust refinement against the 2D (bone scales estimated here) anchored to those poses (optionally
+pulled to the lifter's seen joints) -> ground from foot contacts
 -> world frame, ground at y = 0. Hidden joints and empty frames come from the prior alone.
 """
 from __future__ import annotations
@@ -20,7 +21,7 @@ from .cleanup import plant_feet
 from .keypoint_formats import CANONICAL
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion
-from .skeleton import NUM_JOINTS, SKELETON
+from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
 
@@ -41,6 +42,8 @@ class ReconstructConfig:
     refine_lr: float = 0.05          # Adam step of the refinement on everything
     hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
+    lift_mix: float = 0.7            # before refinement, move the prior's seen joints this far towards the
+                                     # lifter's (0 = the prior alone, 1 = the lifter's where seen)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
@@ -129,6 +132,23 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
     return JointTargets(joints, joint_visibility(vis.clamp(0, 1)), cfg.lift_weight)
 
 
+def blend_with_targets(motion: Motion, targets, mix: float) -> Motion:
+    """The motion's poses moved towards ``targets`` (``fit.JointTargets``): each root-relative joint goes
+    ``mix * weight`` of the way to its target, then the skeleton is re-aimed through the moved joints
+    top-down (``bvh.solve_rotations``: the smallest change of each bone's rotation, twists kept), so bone
+    lengths stay. Root position and orientation stay. Gravity-view motion in, gravity-view motion out."""
+    from .bvh import solve_rotations
+    pos, glob = motion.fk()                                                      # (P, T, 22, 3), (P, T, 22, 3, 3)
+    w = (mix * targets.weight.to(pos))[..., None]
+    goal = pos[..., :1, :] + w * targets.joints.to(pos) + (1 - w) * (pos - pos[..., :1, :])
+    rot = []
+    for i in range(motion.batch):
+        g, _ = solve_rotations(goal[i].double(), glob[i, :, 0].double(), motion.root_pos[i].double(),
+                               glob[i].double(), scaled_offsets(motion.scales[i].double()))
+        rot.append(global_to_local(g).to(motion.rot.dtype))
+    return replace(motion, rot=torch.stack(rot))
+
+
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None,
            vis: Tensor | None = None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
@@ -153,6 +173,8 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     rays, vis = observation_rays(keypoints.canonical().float(), camera)
     targets = lift_targets(prior, rays, vis, cfg)
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
+    if targets is not None and cfg.lift_mix > 0:
+        motion = blend_with_targets(motion, targets, cfg.lift_mix)
     if cfg.refine_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None, vis)
     else:

@@ -124,3 +124,24 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     assert dist[1] < 0.8 * dist[0]
     again = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
     assert torch.equal(again.joint_positions(), out.joint_positions())
+
+
+def test_blend_with_targets_reaches_reachable_joints_and_keeps_what_is_unseen():
+    from seqprior.fit import JointTargets
+    from seqprior.reconstruct import blend_with_targets
+    from seqprior.synthetic import SyntheticConfig, generate
+    m = generate(2, SyntheticConfig(frames=6), torch.Generator().manual_seed(3))[0]
+    first, second = m[0:1], m[1:2]
+    second = type(m)(first.root_pos, second.rot.clone(), first.contacts, first.scales, m.fps)
+    second.rot[:, :, 0] = first.rot[:, :, 0]                       # same root: only the pose differs
+    goal = second.fk()[0]
+    goal = goal - goal[..., :1, :]
+    full = JointTargets(goal, torch.ones(1, 6, 22), 1.0)
+    out = blend_with_targets(first, full, 1.0)
+    j = out.fk()[0]
+    assert ((j - j[..., :1, :]) - goal).norm(dim=-1).max() < 1e-3
+    same = blend_with_targets(first, full, 0.0)
+    assert (same.fk()[0] - first.fk()[0]).abs().max() < 1e-4
+    unseen = blend_with_targets(first, JointTargets(goal, torch.zeros(1, 6, 22), 1.0), 1.0)
+    assert (unseen.fk()[0] - first.fk()[0]).abs().max() < 1e-4
+    assert torch.equal(out.root_pos, first.root_pos)
