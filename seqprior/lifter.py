@@ -13,9 +13,9 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
-from .keypoint_formats import NUM_CANONICAL
+from .keypoint_formats import CANONICAL, NUM_CANONICAL
 from .model import ray_features
-from .skeleton import NUM_JOINTS
+from .skeleton import NUM_JOINTS, SKELETON
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,17 @@ class Lifter(nn.Module):
             h = blk(h)
         out = self.out(self.norm_out(h)).unflatten(-1, (NUM_JOINTS, 3))              # (B, T, J, 3)
         return out - out[..., :1, :]                                                  # root at the origin
+
+
+def lift_mirrored(lifter: Lifter, rays: Tensor, vis: Tensor) -> Tensor:
+    """Test-time mirror averaging: the lifter on the 2D and on its mirror image (gravity-view x -> -x,
+    left <-> right keypoints; training mirrors motions the same way), the second answer mirrored back,
+    the two averaged. rays (B, T, K, 3), vis (B, T, K) -> (B, T, J, 3)."""
+    flip, mirror = list(CANONICAL.flip), list(SKELETON.mirror)
+    sx = rays.new_tensor([-1.0, 1.0, 1.0])
+    a = lifter(rays, vis)
+    b = lifter(rays[..., flip, :] * sx, vis[..., flip])
+    return 0.5 * (a + b[..., mirror, :] * sx)
 
 
 def lifter_loss(pred: Tensor, target: Tensor) -> Tensor:

@@ -19,6 +19,7 @@ from torch import Tensor
 from .camera import Camera
 from .cleanup import plant_feet
 from .keypoint_formats import CANONICAL
+from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion
 from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
@@ -44,6 +45,8 @@ class ReconstructConfig:
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
     lift_mix: float = 0.7            # before refinement, move the prior's seen joints this far towards the
                                      # lifter's (0 = the prior alone, 1 = the lifter's where seen)
+    lift_mirror: bool = False        # average the lifter over the 2D and its mirror image (measured:
+                                     # PA 0.3-1 mm lower, WA with missing frames 6 mm higher; off)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
@@ -128,7 +131,8 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
     if getattr(prior, "lifter", None) is None:
         return None
     with torch.no_grad():
-        joints = prior.lifter(rays.to(prior.device), vis.to(prior.device)).cpu()    # (P, T, 22, 3)
+        r, v = rays.to(prior.device), vis.to(prior.device)
+        joints = (lift_mirrored(prior.lifter, r, v) if cfg.lift_mirror else prior.lifter(r, v)).cpu()   # (P, T, 22, 3)
     return JointTargets(joints, joint_visibility(vis.clamp(0, 1)), cfg.lift_weight)
 
 

@@ -145,3 +145,21 @@ def test_blend_with_targets_reaches_reachable_joints_and_keeps_what_is_unseen():
     unseen = blend_with_targets(first, JointTargets(goal, torch.zeros(1, 6, 22), 1.0), 1.0)
     assert (unseen.fk()[0] - first.fk()[0]).abs().max() < 1e-4
     assert torch.equal(out.root_pos, first.root_pos)
+
+
+def test_mirror_averaged_lift_is_mirror_equivariant():
+    from seqprior.keypoint_formats import CANONICAL
+    from seqprior.lifter import lift_mirrored
+    from seqprior.skeleton import SKELETON
+    torch.manual_seed(1)
+    m = Lifter(TINY).eval()
+    torch.nn.init.normal_(m.out.weight, std=0.1)
+    rays = torch.nn.functional.normalize(torch.randn(1, 9, 25, 3) * 0.2 + torch.tensor([0, 0, 1.0]), dim=-1)
+    vis = (torch.rand(1, 9, 25) > 0.2).float()
+    sx = torch.tensor([-1.0, 1.0, 1.0])
+    with torch.no_grad():
+        out = lift_mirrored(m, rays, vis)
+        mirrored = lift_mirrored(m, rays[..., list(CANONICAL.flip), :] * sx, vis[..., list(CANONICAL.flip)])
+        plain = m(rays, vis)
+    assert torch.allclose(mirrored, out[..., list(SKELETON.mirror), :] * sx, atol=1e-5)
+    assert not torch.allclose(out, plain, atol=1e-4)       # the plain lifter is not symmetric by itself
