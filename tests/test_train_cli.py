@@ -1,0 +1,38 @@
+"""The training CLIs: bad input exits 2 with one line and writes nothing; a tiny lifter run attaches."""
+import json
+
+import pytest
+
+from seqprior.prior import Prior
+from train import cli as train_cli
+from train import lifter_cli
+
+TINY_LIFTER = {"lifter": {"width": 16, "dilations": [1]},
+               "train": {"steps": 2, "warmup": 1, "val_every": 100, "ckpt_every": 1, "val_windows": 2,
+                         "stats_batches": 1},
+               "data": {"frames": 16, "batch_size": 2}}
+
+
+@pytest.mark.parametrize("argv", [["--bvh", "no/such/dir"], ["--init", "no/such.pt"], ["--config", "no/such.json"]])
+def test_train_bad_input(argv, tmp_path, capsys):
+    preset = [] if argv[0] == "--config" else ["--preset", "tiny"]    # --config and --preset exclude each other
+    assert train_cli.main(["--out", str(tmp_path / "run"), *argv, *preset]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("seqprior-train:")
+    assert not (tmp_path / "run").exists()
+
+
+def test_lifter_cli_bad_input_and_tiny_run_attaches(tmp_path, capsys, tiny_checkpoint):
+    cfg = tmp_path / "lifter.json"
+    cfg.write_text(json.dumps(TINY_LIFTER))
+    bad = [["--config", str(tmp_path / "missing.json")], ["--config", str(cfg), "--attach", str(tmp_path / "none.pt")],
+           ["--config", str(cfg), "--bvh", str(tmp_path / "nodir")]]
+    for argv in bad:
+        assert lifter_cli.main([*argv, "--out", str(tmp_path / "run")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("seqprior-train-lifter:")
+        assert not (tmp_path / "run").exists()
+    prior_copy = tmp_path / "prior.pt"
+    prior_copy.write_bytes(tiny_checkpoint.read_bytes())
+    assert lifter_cli.main(["--config", str(cfg), "--out", str(tmp_path / "run"), "--attach", str(prior_copy)]) == 0
+    assert Prior.load(prior_copy).lifter is not None
