@@ -300,10 +300,14 @@ class JointTargets:
     scale: float
 
 
+def joint_target_errors(pos: Tensor, targets: JointTargets) -> Tensor:
+    """Weighted squared distances (B, T, 22) of root-relative joints pos (B, T, 22, 3) to the targets'."""
+    return targets.weight * ((pos - pos[..., :1, :]) - targets.joints).square().sum(-1)
+
+
 def joint_target_penalty(pos: Tensor, targets: JointTargets) -> Tensor:
     """Weighted mean squared distance of root-relative joints pos (B, T, 22, 3) to the targets' (scalar)."""
-    e = ((pos - pos[..., :1, :]) - targets.joints).square().sum(-1)            # (B, T, 22)
-    return (targets.weight * e).sum() / targets.weight.sum().clamp(min=1e-6)
+    return joint_target_errors(pos, targets).sum() / targets.weight.sum().clamp(min=1e-6)
 
 
 def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,

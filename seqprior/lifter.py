@@ -14,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from .keypoint_formats import CANONICAL, NUM_CANONICAL
-from .model import ray_features
+from .model import ray_feature_stats, ray_features
 from .skeleton import NUM_JOINTS, SKELETON
 
 
@@ -74,9 +74,9 @@ class Lifter(nn.Module):
     @torch.no_grad()
     def set_condition_stats(self, rays: Tensor, vis: Tensor, min_std: float = 0.05) -> None:
         """Normalise the 2D condition like the data: rays (N, T, K, 3), vis (N, T, K)."""
-        f = ray_features(rays, vis).flatten(0, -2).double()
-        self.cond_mean.copy_(f.mean(0))
-        self.cond_std.copy_(f.std(0).clamp(min=min_std))
+        mean, std = ray_feature_stats(rays, vis, min_std)
+        self.cond_mean.copy_(mean)
+        self.cond_std.copy_(std)
 
     def forward(self, rays: Tensor, vis: Tensor) -> Tensor:
         B, T, K, _ = rays.shape

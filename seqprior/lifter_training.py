@@ -18,6 +18,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .lifter import Lifter, LifterConfig, lifter_loss
 from .losses import fk_features
 from .progress import Progress
+from .training import _without_steps
 
 
 @dataclass(frozen=True)
@@ -84,7 +85,7 @@ def validate_lifter(model: Lifter, batches: dict) -> dict:
     model.eval()
     out = {}
     for name, group in batches.items():
-        errs = [float((model(b.rays, b.vis) - lifter_targets(b)).norm(dim=-1).mean()) * 1000 for b in group]
+        errs = [float(lifter_loss(model(b.rays, b.vis), lifter_targets(b))) * 1000 for b in group]
         out[f"val_{name}_mpjpe_mm"] = sum(errs) / len(errs)
     model.train()
     return out
@@ -155,10 +156,6 @@ class LifterTrainer:
                 if self.step % tc.ckpt_every == 0 or self.step == tc.steps:
                     self.save()
         return {"step": self.step, "loss": loss, **(self.history["val"][-1] if self.history["val"] else {})}
-
-
-def _without_steps(config: dict) -> dict:
-    return {**config, "train": {k: v for k, v in config["train"].items() if k != "steps"}}
 
 
 def attach_lifter(prior_path: str | Path, lifter_path: str | Path, dst: str | Path | None = None,

@@ -54,6 +54,14 @@ def ray_features(rays: Tensor, vis: Tensor, eps: float = 1e-3) -> Tensor:
     return torch.cat([pose.flatten(-2), w, frame], -1)
 
 
+@torch.no_grad()
+def ray_feature_stats(rays: Tensor, vis: Tensor, min_std: float = 0.05) -> tuple[Tensor, Tensor]:
+    """Mean and std (floored at ``min_std``) of ``ray_features`` over training data, for normalising the
+    2D condition. rays (N, T, K, 3), vis (N, T, K) -> (3K + 4,), (3K + 4,)."""
+    f = ray_features(rays, vis).flatten(0, -2).double()
+    return f.mean(0), f.std(0).clamp(min=min_std)
+
+
 def timestep_embedding(t: Tensor, dim: int, max_period: float = 10000.0) -> Tensor:
     """Sinusoidal embedding of diffusion time t in [0, 1]. (B,) -> (B, dim)."""
     half = dim // 2
@@ -130,9 +138,9 @@ class Denoiser(nn.Module):
     @torch.no_grad()
     def set_condition_stats(self, rays: Tensor, vis: Tensor, min_std: float = 0.05) -> None:
         """Normalise the 2D condition like the data: rays (N, T, K, 3), vis (N, T, K) from training."""
-        f = ray_features(rays, vis).flatten(0, -2).double()
-        self.cond_mean.copy_(f.mean(0))
-        self.cond_std.copy_(f.std(0).clamp(min=min_std))
+        mean, std = ray_feature_stats(rays, vis, min_std)
+        self.cond_mean.copy_(mean)
+        self.cond_std.copy_(std)
 
     def forward(self, x: Tensor, t: Tensor, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor) -> Tensor:
         """x (B, T, D) noisy normalised features, t (B,) in [0, 1], rays (B, T, K, 3), vis (B, T, K),

@@ -81,8 +81,8 @@ def _guidance(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
 def target_distances(x: Tensor, targets) -> Tensor:
     """Visibility-weighted squared distance of the root-relative joints of features x (B, T, D) to
     ``fit.JointTargets`` of the same windows (joints (B, T, 22, 3)). -> (B,) sums, squared metres."""
-    pos = fk_features(x, torch.ones(x.shape[0], 4))[0]
-    return (targets.weight * ((pos - pos[..., :1, :]) - targets.joints).square().sum(-1)).flatten(1).sum(1)
+    from .fit import joint_target_errors
+    return joint_target_errors(fk_features(x, torch.ones(x.shape[0], 4))[0], targets).flatten(1).sum(1)
 
 
 def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: ReconstructConfig,
@@ -123,17 +123,17 @@ def joint_visibility(vis: Tensor) -> Tensor:
     return torch.where(A.sum(-1) > 0, best, vis.mean(-1, keepdim=True).expand_as(best))
 
 
-def lift_targets(prior, rays: Tensor, vis: Tensor, cfg: ReconstructConfig):
+def lift_targets(prior, rays: Tensor, vis: Tensor, seen: Tensor, cfg: ReconstructConfig):
     """The lifter's root-relative joints for every frame of every track, weighted by how well each
     joint is seen (``fit.JointTargets`` with scale ``cfg.lift_weight``); None without a lifter.
-    rays (P, T, 25, 3), vis (P, T, 25)."""
+    rays (P, T, 25, 3), vis (P, T, 25), seen (P, T, 22) from ``joint_visibility``."""
     from .fit import JointTargets
-    if getattr(prior, "lifter", None) is None:
+    if prior.lifter is None:
         return None
     with torch.no_grad():
         r, v = rays.to(prior.device), vis.to(prior.device)
         joints = (lift_mirrored(prior.lifter, r, v) if cfg.lift_mirror else prior.lifter(r, v)).cpu()   # (P, T, 22, 3)
-    return JointTargets(joints, joint_visibility(vis.clamp(0, 1)), cfg.lift_weight)
+    return JointTargets(joints, seen, cfg.lift_weight)
 
 
 def blend_with_targets(motion: Motion, targets, mix: float) -> Motion:
@@ -154,17 +154,17 @@ def blend_with_targets(motion: Motion, targets, mix: float) -> Motion:
 
 
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None,
-           vis: Tensor | None = None) -> Motion:
+           seen: Tensor | None = None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
     the prior's output (this is where the bone scales are estimated) and, given ``targets``
-    (``fit.JointTargets``), pulled towards those joints; with ``vis`` (P, T, 25) the anchor is
-    stronger on joints not seen (``refine_anchor_hidden``). Returns a world-frame motion."""
+    (``fit.JointTargets``), pulled towards those joints; with ``seen`` (P, T, 22, ``joint_visibility``)
+    the anchor is stronger on joints not seen (``refine_anchor_hidden``). Returns a world-frame motion."""
     from .fit import FitConfig, fit
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr))
     anchor = cfg.refine_anchor
-    if vis is not None and cfg.refine_anchor_hidden > 0:
-        anchor = anchor + cfg.refine_anchor_hidden * (1 - joint_visibility(vis.clamp(0, 1)))   # (P, T, 22)
+    if seen is not None and cfg.refine_anchor_hidden > 0:
+        anchor = anchor + cfg.refine_anchor_hidden * (1 - seen)                  # (P, T, 22)
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
 
 
@@ -175,12 +175,13 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     steps = steps or cfg.steps
     fps = float(keypoints.fps or 30.0)
     rays, vis = observation_rays(keypoints.canonical().float(), camera)
-    targets = lift_targets(prior, rays, vis, cfg)
+    seen = joint_visibility(vis.clamp(0, 1))                                     # (P, T, 22)
+    targets = lift_targets(prior, rays, vis, seen, cfg)
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and cfg.lift_mix > 0:
         motion = blend_with_targets(motion, targets, cfg.lift_mix)
     if cfg.refine_iters > 0:
-        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None, vis)
+        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None, seen)
     else:
         from .fit import place_on_ground
         motion = place_on_ground(motion)

@@ -110,7 +110,7 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     kp, cam = _keypoints(20, persons=1)
     kp.data[:, 5] = 0                                             # an empty frame: weight 0 there
     rays, vis = observation_rays(kp.canonical().float(), cam)
-    targets = lift_targets(prior, rays, vis, ReconstructConfig())
+    targets = lift_targets(prior, rays, vis, joint_visibility(vis.clamp(0, 1)), ReconstructConfig())
     assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
     dist = []
     for w in (0.0, 200.0):
