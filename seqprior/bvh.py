@@ -471,7 +471,7 @@ def rest_rotations(clip: BVHClip) -> Tensor:
 def retarget(clip: BVHClip, fps: float = 30.0, table: RetargetTable | None = None,
              unit_scale: float | None = None) -> tuple[Motion, dict]:
     """Retarget a BVH clip to our skeleton at ``fps``. Returns a Motion (batch 1, float32) and info:
-    source_positions (T, Jb, 3) and source_names, target_positions (T, 22, 3) (the table applied),
+    source_positions (T, Jb, 3), source_rotations (T, Jb, 3, 3) (global) and source_names, target_positions (T, 22, 3) (the table applied),
     retargeted (T, 22, 3) (our FK, float64), scales (4,), unit_scale, table (its name), ground (the
     source height moved to y = 0), joint_error (22,) mean metres, error_{limbs,all}_{mean,max} metres.
     Ground rule: over the clip, the lowest contact joint, relative to its flat-foot height
@@ -498,6 +498,7 @@ def retarget(clip: BVHClip, fps: float = 30.0, table: RetargetTable | None = Non
     err = (pos - target).norm(dim=-1)                                           # (T, 22)
     limbs = err[:, list(LIMB_JOINTS)]
     info = dict(source_positions=src_pos, source_names=list(clip.names), target_positions=target,
+                source_rotations=resample_rotations(src_glob, clip.fps, fps),
                 retargeted=pos, scales=scales, unit_scale=unit, ground=ground, table=table.name,
                 joint_error=err.mean(0), error_limbs_mean=float(limbs.mean()), error_limbs_max=float(limbs.max()),
                 error_all_mean=float(err.mean()), error_all_max=float(err.max()))

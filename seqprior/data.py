@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .bvh import BVHError, read_bvh, retarget
-from .keypoint_formats import FORMATS
+from .keypoint_formats import CANONICAL, FORMATS
 from .motion import Motion
 from .observations import CameraBatch, CameraConfig, CorruptionConfig, observe, sample_cameras
 from .rotations import matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
@@ -50,6 +50,8 @@ class DataConfig:
     mirror_prob: float = 0.5
     speed_range: tuple[float, float] = (0.8, 1.25)
     position_range: float = 3.0               # metres, random ground-plane placement of BVH windows
+    source_markers: bool = False              # BVH windows: 2D markers where the source skeleton puts
+                                              # them (real proportions), not where ours does
     camera: CameraConfig = field(default_factory=CameraConfig)
     corruption: CorruptionConfig = field(default_factory=CorruptionConfig)
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
@@ -116,13 +118,19 @@ def _lerp(x: Tensor, i0: Tensor, i1: Tensor, w: Tensor) -> Tensor:
 class MotionWindows:
     """Random T-frame windows of long clips (each a batch-1 Motion at ``fps``, ground y = 0), with a
     speed change (a window of round(T * speed) frames resampled to T: positions and 6D rotations
-    linear, contacts nearest), a random mirror, heading and ground position. Windows stay in the ground frame."""
+    linear, contacts nearest), a random mirror, heading and ground position. Windows stay in the ground frame.
+    With ``residuals`` (per clip (frames, 25, 3) ``mocap_markers.marker_residuals`` or None for none)
+    ``draw`` also gives each window's canonical marker displacements, resampled and mirrored alike."""
 
     def __init__(self, clips: list[Motion], frames: int, speed_range: tuple[float, float] = (1.0, 1.0),
-                 mirror_prob: float = 0.0, position_range: float = 0.0):
+                 mirror_prob: float = 0.0, position_range: float = 0.0,
+                 residuals: list[Tensor | None] | None = None):
         self.T, self.speed_range = frames, speed_range
         self.mirror_prob, self.position_range = mirror_prob, position_range
         need = math.ceil(frames * max(speed_range))
+        if residuals is not None:
+            residuals = [r if r is not None else torch.zeros(c.frames, len(CANONICAL.joints), 3)
+                         for c, r in zip(clips, residuals) if c.frames >= need]
         clips = [c for c in clips if c.frames >= need]
         if not clips:
             raise DataError(f"data.py: no clip has the {need} frames a window needs")
@@ -133,12 +141,18 @@ class MotionWindows:
         self.r6 = torch.cat([matrix_to_rot6d(c.rot[0].float()) for c in clips])         # (N, J, 6)
         self.contacts = torch.cat([c.contacts[0].float() for c in clips])               # (N, 4)
         self.scales = torch.cat([c.scales.float() for c in clips])                      # (C, 4)
+        self.residual = None if residuals is None else torch.cat([r.float() for r in residuals])  # (N, 25, 3)
 
     def __len__(self) -> int:
         return int(self.lengths.sum())
 
     def sample(self, n: int, generator: torch.Generator) -> Motion:
         """n augmented windows: a Motion (n, T) in a ground frame."""
+        return self.draw(n, generator)[0]
+
+    def draw(self, n: int, generator: torch.Generator) -> tuple[Motion, Tensor | None]:
+        """n augmented windows (a Motion (n, T) in a ground frame) and their marker residuals
+        (n, T, 25, 3), or None when the windows have none."""
         g, T = generator, self.T
         speed = self.speed_range[0] + (self.speed_range[1] - self.speed_range[0]) * torch.rand(n, generator=g)
         span = (T * speed).round().clamp(min=2)                                  # source frames per window
@@ -152,10 +166,17 @@ class MotionWindows:
         r6 = _lerp(self.r6, base + i0, base + i1, w)
         motion = Motion(_lerp(self.root, base + i0, base + i1, w), rot6d_to_matrix(r6),
                         self.contacts[base + s.round().long()], self.scales[clip], self.fps)
-        motion = mirror_motion(motion, torch.rand(n, generator=g) < self.mirror_prob)
+        mirror = torch.rand(n, generator=g) < self.mirror_prob
+        motion = mirror_motion(motion, mirror)
         yaw = 2 * math.pi * torch.rand(n, generator=g)
         pos = (2 * torch.rand(n, 3, generator=g) - 1) * self.position_range
-        return place_motion(motion, yaw, pos)
+        residual = None
+        if self.residual is not None:
+            residual = _lerp(self.residual, base + i0, base + i1, w)                   # (n, T, 25, 3)
+            # a mirrored marker is its mirror partner's, in the mirrored (diag(-1, 1, 1)-conjugated) joint frame
+            flipped = residual[:, :, list(CANONICAL.flip)] * residual.new_tensor([-1.0, 1.0, 1.0])
+            residual = torch.where(mirror[:, None, None, None], flipped, residual)
+        return place_motion(motion, yaw, pos), residual
 
 
 # ----------------------------------------------------------------------------------------------
@@ -163,23 +184,37 @@ class MotionWindows:
 
 
 @lru_cache(maxsize=4)
-def load_clips(folder: str, fps: float) -> dict[str, Motion]:
-    """Every .bvh below ``folder``, retargeted at ``fps``, by file stem (cached: training and
-    validation share one load). Files that fail to load are skipped (``seqprior.bvh`` warns)."""
+def load_clips(folder: str, fps: float) -> dict[str, tuple[Motion, Tensor | None]]:
+    """Every .bvh below ``folder``, retargeted at ``fps``, with its marker residuals (None where the
+    source skeleton's joints are not the known ones), by file stem (cached: training and validation
+    share one load). Files that fail to load are skipped (``seqprior.bvh`` warns)."""
     paths = sorted(Path(folder).rglob("*.bvh"))
     if not paths:
         raise DataError(f"{folder}: no .bvh files found (searched recursively)")
     clips = {}
     for path in paths:
         try:
-            clips[path.stem] = retarget(read_bvh(path), fps)[0]
+            motion, info = retarget(read_bvh(path), fps)
         except BVHError as e:
             warnings.warn(f"skipping {e}")
+            continue
+        clips[path.stem] = (motion, _residuals(motion, info))
     return clips
 
 
-def _split_clips(cfg: DataConfig) -> tuple[list[Motion], list[Motion]]:
-    """(training clips, held-out clips) of ``cfg.bvh_dir``; both empty without one."""
+def _residuals(motion: Motion, info: dict) -> Tensor | None:
+    from .mocap_markers import marker_residuals
+    pos, glob = motion.fk()
+    scale = motion.scales[:, :1].expand(-1, motion.frames)[0]
+    try:
+        return marker_residuals(pos[0], glob[0], scale, info["source_positions"].float(), info["source_names"],
+                                info["source_rotations"].float()).float()
+    except ValueError:                       # not a skeleton whose joints we know: our markers only
+        return None
+
+
+def _split_clips(cfg: DataConfig) -> tuple[list, list]:
+    """(training, held-out) (Motion, residual) pairs of ``cfg.bvh_dir``; both empty without one."""
     if cfg.bvh_dir is None:
         return [], []
     clips = load_clips(str(cfg.bvh_dir), float(cfg.fps))
@@ -187,6 +222,15 @@ def _split_clips(cfg: DataConfig) -> tuple[list[Motion], list[Motion]]:
     if missing:
         raise DataError(f"{cfg.bvh_dir}: holdout clips not found: {', '.join(sorted(missing))}")
     return ([m for k, m in clips.items() if k not in cfg.holdout], [clips[k] for k in cfg.holdout])
+
+
+def _windows(pairs: list, cfg: DataConfig, augment: bool = True) -> MotionWindows:
+    """Windows of (Motion, residual) pairs, with residuals when ``cfg.source_markers``."""
+    clips = [m for m, _ in pairs]
+    residuals = [r for _, r in pairs] if cfg.source_markers else None
+    if not augment:
+        return MotionWindows(clips, cfg.frames, position_range=cfg.position_range, residuals=residuals)
+    return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range, residuals)
 
 
 def _draw_formats(n: int, cfg: DataConfig, g: torch.Generator) -> list[str]:
@@ -199,10 +243,13 @@ def _draw_formats(n: int, cfg: DataConfig, g: torch.Generator) -> list[str]:
     return [names[i] for i in choice.tolist()]
 
 
-def make_batch(motion: Motion, synthetic: Tensor, cfg: DataConfig, generator: torch.Generator) -> Batch:
-    """Ground-frame motions (B, T) -> a training ``Batch``: cameras, gravity-view features, 2D."""
+def make_batch(motion: Motion, synthetic: Tensor, cfg: DataConfig, generator: torch.Generator,
+               residual: Tensor | None = None) -> Batch:
+    """Ground-frame motions (B, T) -> a training ``Batch``: cameras, gravity-view features, 2D
+    (markers displaced by ``residual`` (B, T, 25, 3) where given)."""
     motion_gv, cams = sample_cameras(motion, cfg.camera, generator)
-    obs = observe(motion_gv, cams, _draw_formats(motion.batch, cfg, generator), cfg.corruption, generator)
+    obs = observe(motion_gv, cams, _draw_formats(motion.batch, cfg, generator), cfg.corruption, generator,
+                  residual)
     return Batch(motion_gv.features(), motion_gv.scales, obs.kp2d, obs.rays, obs.vis, obs.kp_clean,
                  cams.ground_y, cams, synthetic)
 
@@ -215,13 +262,16 @@ def _mixed_batch(n: int, frac: float, windows: MotionWindows | None, cfg: DataCo
                  g: torch.Generator, pool: MotionWindows | None = None) -> Batch:
     """n windows, round(n * frac) of them synthetic (fresh, or from ``pool``), the rest from ``windows``."""
     n_syn = n if windows is None else int(round(n * frac))
-    parts = []
+    parts, residual = [], None
     if n_syn:
         parts.append(pool.sample(n_syn, g) if pool is not None else generate(n_syn, _synthetic_config(cfg), g)[0])
     if n - n_syn:
-        parts.append(windows.sample(n - n_syn, g))
+        motion, res = windows.draw(n - n_syn, g)
+        parts.append(motion)
+        if res is not None:                  # synthetic motion is our skeleton: no displacement
+            residual = torch.cat([res.new_zeros(n_syn, *res.shape[1:]), res])
     synthetic = torch.arange(n) < n_syn
-    return make_batch(cat_motions(parts), synthetic, cfg, g)
+    return make_batch(cat_motions(parts), synthetic, cfg, g, residual)
 
 
 def synthetic_pool(cfg: DataConfig, seed: int, chunk: int = 64) -> MotionWindows:
@@ -246,8 +296,7 @@ class TrainingData:
     def __init__(self, cfg: DataConfig, seed: int = 0):
         self.cfg = cfg
         train, _ = _split_clips(cfg)
-        self.windows = MotionWindows(train, cfg.frames, cfg.speed_range, cfg.mirror_prob,
-                                     cfg.position_range) if train else None
+        self.windows = _windows(train, cfg) if train else None
         frac = cfg.synthetic_fraction if cfg.synthetic_fraction is not None else 0.5
         self.synthetic_fraction = 1.0 if self.windows is None else float(frac)
         self.pool = synthetic_pool(cfg, seed + 7919) if cfg.synthetic_pool > 0 else None
@@ -303,6 +352,6 @@ def validation_batches(cfg: DataConfig, n: int, seed: int = 0) -> dict[str, list
     out = {"synthetic": [_mixed_batch(b, 1.0, None, cfg, g) for b in sizes]}
     _, held = _split_clips(cfg)
     if held:
-        windows = MotionWindows(held, cfg.frames, position_range=cfg.position_range)
+        windows = _windows(held, cfg, augment=False)
         out["bvh"] = [_mixed_batch(b, 0.0, windows, cfg, g) for b in sizes]
     return out

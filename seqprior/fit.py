@@ -21,7 +21,7 @@ from torch import Tensor
 
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
-from .keypoint_formats import CANONICAL, KeypointFormat, load_format, marker_positions, to_canonical
+from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
 from .motion import ROTATIONS, Motion
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
@@ -56,6 +56,8 @@ class FitConfig:
     w_shift_vel: float = 0.01                   # refinement stage 1: per (m/s)^2 of the depth correction
     w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
+    calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
+                                                # (keypoint_formats.calibrated), not by ours
 
 
 # ------------------------------------------------------------------------------------ fixed tables
@@ -364,7 +366,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     the 6D rotations); ``targets``: root-relative joints to pull
     stage 2 towards. Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
-    fmt = load_format(kp.format)
+    fmt = calibrated(load_format(kp.format)) if cfg.calibrated_markers else load_format(kp.format)
     fps = float(kp.fps or 30.0)
     obs = kp.data.float()
     if init is None:

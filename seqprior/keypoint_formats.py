@@ -67,6 +67,22 @@ def load_format(name: str) -> KeypointFormat:
 
 CANONICAL = load_format("body25")
 NUM_CANONICAL = CANONICAL.num_keypoints
+CALIBRATION = ASSETS / "keypoints" / "calibration.json"
+
+
+@lru_cache(maxsize=None)
+def calibrated(fmt: KeypointFormat) -> KeypointFormat:
+    """``fmt`` as a model of real keypoints on our skeleton: each keypoint in a canonical slot moved
+    by that slot's mean displacement (in its joint's frame) from our marker to where a real body
+    (the mocap source skeleton) puts it, ``assets/keypoints/calibration.json`` (written by
+    ``python -m seqprior.mocap_markers``). Our skeleton's proportions and joint centres are not a
+    real body's; the fit explains real 2D by these markers."""
+    data = json.loads(CALIBRATION.read_text())
+    if list(data["names"]) != list(CANONICAL.names):
+        raise ValueError(f"{CALIBRATION}: its keypoint names are not the canonical ones")
+    d = data["displacement"]
+    offsets = tuple(o if s < 0 else tuple(a + b for a, b in zip(o, d[s])) for o, s in zip(fmt.offsets, fmt.slots))
+    return KeypointFormat(fmt.name, fmt.names, fmt.joints, offsets, fmt.slots, fmt.flip)
 
 
 def marker_positions(joint_pos: Tensor, glob_rot: Tensor, fmt: KeypointFormat,

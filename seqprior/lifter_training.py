@@ -94,7 +94,8 @@ def validate_lifter(model: Lifter, batches: dict) -> dict:
 class LifterTrainer:
     """Model, optimiser, data and RNG state of a lifter run; ``run()`` trains to ``train.steps``."""
 
-    def __init__(self, run: LifterRun, out_dir: str | Path, resume: bool = False, log=print):
+    def __init__(self, run: LifterRun, out_dir: str | Path, resume: bool = False, log=print,
+                 init: str | Path | None = None):
         from .data import TrainingData, validation_batches
         self.r, self.out, self.log = run, Path(out_dir), log
         tc = run.train
@@ -105,10 +106,25 @@ class LifterTrainer:
         self.step, self.history = 0, {"step": [], "loss": [], "val": []}
         if resume and (self.out / "last.pt").exists():
             self._load(self.out / "last.pt")
+        elif init is not None:
+            self._init_from(init)
         else:
             stats = [self.data.batch(torch.Generator().manual_seed(12345 + i)) for i in range(tc.stats_batches)]
             self.model.set_condition_stats(torch.cat([b.rays for b in stats]), torch.cat([b.vis for b in stats]))
         self.val = validation_batches(run.data, tc.val_windows, seed=987654)
+
+    def _init_from(self, path: str | Path) -> None:
+        """Start from the weights (and 2D statistics) of a lifter run or of a prior carrying a lifter:
+        fine-tuning, with a fresh optimiser and schedule."""
+        ck = load_checkpoint(path)
+        if "lifter" not in ck:
+            raise ValueError(f"{path}: no lifter in this checkpoint")
+        from .config import from_dict
+        if from_dict(LifterConfig, ck["lifter"]["config"]) != self.r.lifter:
+            raise ValueError(f"{path}: its lifter config differs from this run's lifter section")
+        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
+                                    for k, v in ck["lifter"]["weights"].items()})
+        self.log(f"initialised from {path}")
 
     def _load(self, path: Path) -> None:
         ck = load_checkpoint(path)

@@ -11,6 +11,9 @@ else from positions: two bone directions per joint, matched to the same directio
 """
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import torch
 from torch import Tensor
 
@@ -94,3 +97,48 @@ def source_keypoints(pos: Tensor, names: list[str], fmt_name: str = "body25",
         R = frames_from_positions(pos, names, ours) if glob is None else glob[:, _source_index(names, ours)]
         out.append(base + (R.to(pos.dtype) @ offset[:, None])[..., 0])
     return torch.stack(out, 1)
+
+
+def marker_residuals(joint_pos: Tensor, glob_rot: Tensor, scale: Tensor, src_pos: Tensor, names: list[str],
+                     src_glob: Tensor | None = None) -> Tensor:
+    """Where the source skeleton puts the canonical markers, relative to where ours does: the
+    displacement of each ``source_keypoints`` marker from ours, in the frame of the joint it rides on
+    (so it follows any posing, mirroring or camera of the retargeted motion; ``project_markers``).
+    joint_pos (T, 22, 3), glob_rot (T, 22, 3, 3): our retargeted skeleton; scale (T,) its marker scale;
+    src_pos (T, Jb, 3), src_glob (T, Jb, 3, 3): the source in the same frame. -> (T, 25, 3)."""
+    ours = marker_positions(joint_pos, glob_rot, CANONICAL, scale)                   # (T, 25, 3)
+    src = source_keypoints(src_pos, names, CANONICAL.name, src_glob).to(ours)
+    R = glob_rot[:, list(CANONICAL.joints)]                                          # (T, 25, 3, 3)
+    return (R.transpose(-1, -2) @ (src - ours)[..., None])[..., 0]
+
+
+def write_calibration(folder: str | Path, exclude: tuple[str, ...] = (), path: str | Path | None = None,
+                      fps: float = 30.0) -> Tensor:
+    """The marker calibration of ``keypoint_formats.calibrated``: the mean ``marker_residuals`` over
+    every frame of the .bvh clips below ``folder`` (file stems in ``exclude`` left out, e.g. the
+    benchmark's held-out clips), written as JSON to ``path`` (default the shipped asset). -> (25, 3)."""
+    from .data import load_clips
+    from .keypoint_formats import CALIBRATION
+    clips = {k: r for k, (_, r) in load_clips(str(folder), fps).items() if k not in exclude and r is not None}
+    if not clips:
+        raise ValueError(f"{folder}: no clip with a known source skeleton to calibrate on")
+    res = torch.cat(list(clips.values())).double()                                   # (N, 25, 3)
+    mean = res.mean(0)
+    Path(path or CALIBRATION).write_text(json.dumps({
+        "what": "mean displacement (metres, in the frame of the joint each marker rides on) from our "
+                "canonical markers to the mocap source skeleton's, over the clips listed",
+        "clips": sorted(clips), "frames": res.shape[0], "names": list(CANONICAL.names),
+        "displacement": [[round(v, 5) for v in row] for row in mean.tolist()]}, indent=1))
+    return mean
+
+
+if __name__ == "__main__":
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m seqprior.mocap_markers",
+                                 description="write the marker calibration (keypoint_formats.calibrated)")
+    ap.add_argument("bvh_dir", type=Path)
+    ap.add_argument("--exclude", default="", help="comma-separated clip stems left out")
+    ap.add_argument("-o", "--out", type=Path, help="JSON path (default: the shipped asset)")
+    a = ap.parse_args()
+    d = write_calibration(a.bvh_dir, tuple(x for x in a.exclude.split(",") if x), a.out)
+    print(f"mean displacement {float(d.norm(dim=-1).mean()) * 1000:.1f} mm over {len(d)} markers")

@@ -441,21 +441,27 @@ def keypoints_to_rays(kp2d: Tensor, cams: CameraBatch, min_confidence: float = M
     return rays, vis
 
 
-def project_markers(motion: Motion, cams: CameraBatch, fmt: KeypointFormat, min_depth: float = 0.1) -> Tensor:
+def project_markers(motion: Motion, cams: CameraBatch, fmt: KeypointFormat, min_depth: float = 0.1,
+                    residual: Tensor | None = None) -> Tensor:
     """Clean keypoints of ``fmt`` seen by ``cams``: (B, T, K, 3) pixels and confidence 1, or 0
-    (and x = y = 0) for markers closer than ``min_depth`` to the camera plane or behind it."""
+    (and x = y = 0) for markers closer than ``min_depth`` to the camera plane or behind it.
+    ``residual`` (B, T, K, 3): per-marker displacements in the frames of the joints the markers ride
+    on (``mocap_markers.marker_residuals``: where a source skeleton puts them instead), added."""
     pos, glob = motion.fk()
     X = marker_positions(pos, glob, fmt, scale=motion.scales[:, :1])
+    if residual is not None:
+        X = X + (glob[..., list(fmt.joints), :, :] @ residual.to(X)[..., None])[..., 0]
     uv, depth = cams.project(X)
     front = (depth > min_depth)[..., None].to(uv)
     return torch.cat([uv * front, front], -1)
 
 
 def observe(motion: Motion, cams: CameraBatch, formats: str | Sequence[str], corruption: CorruptionConfig | None,
-            generator: torch.Generator) -> Observation:
+            generator: torch.Generator, residual: Tensor | None = None) -> Observation:
     """Motion (B, T) in the cameras' gravity-view frames -> what a detector would report, in
     canonical slots, with its rays. ``formats``: one keypoint format name for the batch or one per
-    sample; ``corruption`` None = clean keypoints.
+    sample; ``corruption`` None = clean keypoints; ``residual`` (B, T, 25, 3): canonical marker
+    displacements (``project_markers``).
 
     Works in canonical space throughout: a format's keypoint in a canonical slot is the same marker
     (joint and offset) as the canonical one (tests/test_observations.py checks), so projecting the
@@ -466,7 +472,7 @@ def observe(motion: Motion, cams: CameraBatch, formats: str | Sequence[str], cor
     if len(names) != B:
         raise ValueError(f"observations.py: observe got {len(names)} format names for {B} motions")
     present = torch.stack([canonical_mask(load_format(n)) for n in names])            # (B, 25)
-    clean = project_markers(motion, cams, CANONICAL) * present[:, None, :, None]
+    clean = project_markers(motion, cams, CANONICAL, residual=residual) * present[:, None, :, None]
     kp = clean if corruption is None else corrupt(clean, CANONICAL, (cams.width, cams.height), corruption,
                                                   generator)
     rays, vis = keypoints_to_rays(kp, cams)

@@ -174,3 +174,70 @@ def test_synthetic_pool_batches():
     x = a.batch()
     check_batch(x, 4, 16)
     assert x.synthetic.all() and torch.equal(x.x0, b.batch().x0)
+
+
+def test_source_marker_residuals_reproduce_the_source_markers(bvh_dir):
+    """Our markers displaced by the residuals are the source skeleton's, also after a mirror."""
+    from seqprior.data import load_clips
+    from seqprior.keypoint_formats import CANONICAL, marker_positions
+    from seqprior.mocap_markers import source_keypoints
+    from seqprior.bvh import read_bvh, retarget
+    motion, info = retarget(read_bvh(Path(bvh_dir) / "05_01.bvh"), 30.0)
+    res = load_clips(bvh_dir, 30.0)["05_01"][1]
+    assert res.shape == (motion.frames, 25, 3) and 0.005 < float(res.norm(dim=-1).mean()) < 0.1
+    src = source_keypoints(info["source_positions"], info["source_names"], "body25", info["source_rotations"])
+    M = torch.tensor([-1.0, 1.0, 1.0])
+    cases = ((motion, res, src.float()),
+             (mirror_motion(motion), res[:, list(CANONICAL.flip)] * M, src.float()[:, list(CANONICAL.flip)] * M))
+    scale = motion.scales[:, :1].expand(-1, motion.frames)[0]
+    for m, r, expect in cases:
+        pos, glob = m.fk()
+        ours = marker_positions(pos[0], glob[0], CANONICAL, scale)
+        moved = ours + (glob[0][:, list(CANONICAL.joints)] @ r[..., None])[..., 0]
+        assert (moved - expect).norm(dim=-1).max() < 1e-4 < (ours - expect).norm(dim=-1).max()
+
+
+def test_source_markers_move_only_the_bvh_windows(bvh_dir):
+    """The same draws with and without source markers: synthetic rows identical, BVH rows' clean 2D
+    a few pixels off (the source's proportions), everything else the same."""
+    cfg = DataConfig(frames=16, batch_size=8, bvh_dir=bvh_dir, mirror_prob=0.5)
+    a = TrainingData(cfg, seed=4).batch()
+    b = TrainingData(replace(cfg, source_markers=True), seed=4).batch()
+    check_batch(b, 8, 16)
+    assert torch.equal(a.x0, b.x0)
+    syn = a.synthetic
+    assert torch.equal(a.kp_clean[syn], b.kp_clean[syn])
+    both = (a.kp_clean[~syn][..., 2] > 0) & (b.kp_clean[~syn][..., 2] > 0)
+    d = (a.kp_clean[~syn][..., :2] - b.kp_clean[~syn][..., :2]).norm(dim=-1)[both]
+    assert 0.5 < float(d.mean()) < 50
+
+
+def test_write_calibration_is_the_mean_residual(bvh_dir, tmp_path):
+    import json
+    from seqprior.data import load_clips
+    from seqprior.mocap_markers import write_calibration
+    out = tmp_path / "calibration.json"
+    mean = write_calibration(bvh_dir, exclude=("05_03",), path=out)
+    data = json.loads(out.read_text())
+    assert data["clips"] == ["05_01"] and len(data["displacement"]) == 25
+    expect = load_clips(bvh_dir, 30.0)["05_01"][1].double().mean(0)
+    assert torch.allclose(mean, expect) and torch.allclose(torch.tensor(data["displacement"]).double(), expect, atol=1e-5)
+    with pytest.raises(ValueError, match="no clip"):
+        write_calibration(bvh_dir, exclude=("05_01", "05_03"), path=tmp_path / "none.json")
+    assert not (tmp_path / "none.json").exists()
+
+
+def test_calibrated_formats_agree_on_shared_slots():
+    """The shipped calibration moves each slot's marker the same way in every format (so canonical
+    conversion still loses nothing), leaves keypoints without a slot, and is a few centimetres."""
+    from seqprior.keypoint_formats import CANONICAL, FORMATS, calibrated, load_format
+    can = torch.tensor(calibrated(CANONICAL).offsets)
+    shift = (can - torch.tensor(CANONICAL.offsets)).norm(dim=-1)
+    assert 0.005 < float(shift.mean()) < 0.06 and float(shift.max()) < 0.15
+    for name in FORMATS:
+        fmt, cal = load_format(name), calibrated(load_format(name))
+        for k, s in enumerate(fmt.slots):
+            if s < 0:
+                assert cal.offsets[k] == fmt.offsets[k]
+            elif fmt.offsets[k] == CANONICAL.offsets[s] and fmt.joints[k] == CANONICAL.joints[s]:
+                assert torch.allclose(torch.tensor(cal.offsets[k]), can[s])

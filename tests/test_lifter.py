@@ -1,5 +1,8 @@
 """The lifter: shapes and root at the origin, a tiny overfit, resume, attaching to a prior, its use in
 reconstruction (visibility weights, the joint-target term of the fit)."""
+from dataclasses import replace
+
+import pytest
 import torch
 
 from seqprior.checkpoint import load_checkpoint
@@ -59,6 +62,13 @@ def test_resume_matches_uninterrupted_and_attach_loads_with_the_prior(tmp_path):
     resumed.run()
     for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values()):
         assert torch.equal(a, b)
+    tuned = LifterTrainer(_run(), tmp_path / "tuned", init=tmp_path / "full" / "last.pt", **quiet)
+    assert tuned.step == 0
+    for a, b in zip(full.model.state_dict().values(), tuned.model.state_dict().values()):
+        assert torch.equal(a, b)                                      # fine-tuning starts at its weights
+    other = replace(_run(), lifter=replace(_run().lifter, width=_run().lifter.width * 2))
+    with pytest.raises(ValueError, match="lifter config differs"):
+        LifterTrainer(other, tmp_path / "wide", init=tmp_path / "full" / "last.pt", **quiet)
     p = with_overrides(get_preset("tiny"), train={"steps": 1, "ckpt_every": 1, "val_every": 100})
     Trainer(p, tmp_path / "prior", device="cpu", **quiet).run()
     attach_lifter(tmp_path / "prior" / "last.pt", tmp_path / "full" / "last.pt", tmp_path / "both.pt")

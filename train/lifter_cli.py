@@ -15,6 +15,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--steps", type=int, help="total training steps (overrides the config)")
     ap.add_argument("--bvh", type=Path, help="mix in every .bvh below this folder (retargeted)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--init", type=Path, metavar="CKPT",
+                    help="fine-tune: start from the lifter in this lifter run or prior checkpoint")
     ap.add_argument("--attach", type=Path, metavar="PRIOR.pt",
                     help="when done, write the lifter into this prior checkpoint (in place)")
     return ap.parse_args(argv)
@@ -33,7 +35,9 @@ def main(argv=None) -> int:
             load_checkpoint(args.attach)           # fail now, not after the training
         run = replace(run, train=replace(run.train, steps=args.steps or run.train.steps),
                       data=replace(run.data, bvh_dir=str(args.bvh.resolve())) if args.bvh else run.data)
-        trainer = LifterTrainer(run, args.out, resume=args.resume)
+        if args.init is not None and not args.init.is_file():
+            raise ValueError(f"{args.init}: --init is not a file")
+        trainer = LifterTrainer(run, args.out, resume=args.resume, init=args.init)
     except (ValueError, CheckpointError) as e:
         print(f"seqprior-train-lifter: {e}", file=sys.stderr)
         return 2
