@@ -96,17 +96,20 @@ def forward_kinematics(root_pos: Tensor, local_rot: Tensor, offsets: Tensor,
     Returns joint positions (..., J, 3) and global rotations (..., J, 3, 3).
     """
     J = local_rot.shape[-3]
-    offsets = offsets.expand(*local_rot.shape[:-3], J, 3)  # e.g. (B, 1, J, 3) against (B, T, J, 3, 3)
-    # unbind once rather than index per joint (indexing's backward writes a full-size zero gradient
-    # for every joint), and rotate offsets by multiply-and-sum (faster than a batched 3x1 matmul on CPU)
-    rots, offs = local_rot.unbind(-3), offsets.unsqueeze(-2).unbind(-3)       # (..., 3, 3), (..., 1, 3)
+    batch = local_rot.shape[:-3]
+    # joints first, frames last: each 3x3 product is then 27 multiply-adds over long rows, faster on
+    # CPU (forward and backward) than batched matmuls of tiny matrices; unbind once rather than index
+    # per joint (indexing's backward writes a full-size zero gradient for every joint)
+    rots = local_rot.reshape(-1, J, 3, 3).permute(1, 2, 3, 0).unbind(0)                # J x (3, 3, N)
+    offs = offsets.expand(*batch, J, 3).reshape(-1, J, 3).permute(1, 2, 0).unbind(0)   # J x (3, N)
     glob: list[Tensor] = [rots[0]]
-    pos: list[Tensor] = [root_pos]
+    pos: list[Tensor] = [root_pos.expand(*batch, 3).reshape(-1, 3).T]
     for j in range(1, J):
         p = parents[j]
-        pos.append(pos[p] + (glob[p] * offs[j]).sum(-1))
-        glob.append(glob[p] @ rots[j])
-    return torch.stack(pos, dim=-2), torch.stack(glob, dim=-3)
+        pos.append(pos[p] + (glob[p] * offs[j][None]).sum(1))                # p + G o
+        glob.append((glob[p][:, :, None] * rots[j][None]).sum(1))            # G R
+    return (torch.stack(pos).permute(2, 0, 1).reshape(*batch, J, 3),
+            torch.stack(glob).permute(3, 0, 1, 2).reshape(*batch, J, 3, 3))
 
 
 def rest_joints(scales: Tensor | None = None) -> Tensor:
