@@ -22,7 +22,7 @@ from torch import Tensor
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
 from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
-from .motion import ROTATIONS, Motion
+from .motion import ROTATIONS, Motion, smooth_motion
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
@@ -56,6 +56,8 @@ class FitConfig:
     w_shift_vel: float = 0.01                   # refinement stage 1: per (m/s)^2 of the depth correction
     w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
+    smooth_passes: int = 1                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
+                                                # the smoothness terms leave (accel error -25 %, PA same)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
 
@@ -340,8 +342,8 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
 
     _adam([root, r6, logits, ground], cfg.lr[1], cfg.iterations[1], loss)
     with torch.no_grad():
-        return Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts,
-                      _scales(logits, overall).detach(), fps)
+        return smooth_motion(Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts,
+                                    _scales(logits, overall).detach(), fps), cfg.smooth_passes)
 
 
 def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float,

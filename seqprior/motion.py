@@ -117,6 +117,24 @@ class Motion:
 MIN_DEPTH = 0.1  # m: the root is kept in front of the camera in the model's space
 
 
+def smooth_in_time(x: Tensor, passes: int) -> Tensor:
+    """``passes`` passes of the [1, 2, 1] / 4 filter along time, ends replicated. (B, T, ...) -> same."""
+    for _ in range(passes):
+        prev = torch.cat([x[:, :1], x[:, :-1]], 1)
+        nxt = torch.cat([x[:, 1:], x[:, -1:]], 1)
+        x = 0.25 * prev + 0.5 * x + 0.25 * nxt
+    return x
+
+
+def smooth_motion(motion: Motion, passes: int) -> Motion:
+    """``smooth_in_time`` over root positions and rotations (through their 6D, re-orthonormalised);
+    contacts and scales kept. Batch-first Motion in, same out."""
+    if passes <= 0:
+        return motion
+    return replace(motion, root_pos=smooth_in_time(motion.root_pos, passes),
+                   rot=rot6d_to_matrix(smooth_in_time(matrix_to_rot6d(motion.rot), passes)))
+
+
 def root_to_model(x: Tensor) -> Tensor:
     """Features -> the model's space, where the root position is (x/z, y/z, log z): where the pelvis
     is seen and how far away, which the 2D determines almost additively. (..., D) -> (..., D)."""

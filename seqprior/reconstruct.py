@@ -1,13 +1,14 @@
 """Reconstruction: 2D keypoint tracks -> 3D world motion by conditional masked inpainting.
 
 keypoints -> canonical gravity-view rays with visibility -> (with a lifter in the checkpoint) the
-lifter's root-relative joints of every frame -> overlapping windows of every track, all in one batch
--> few-step DDIM (optional reprojection guidance on the x0 estimate), several hypotheses per window,
-the one closest to the lifter's joints where they are seen (else to the 2D) kept -> blend overlaps
--> the seen joints moved most of the way to the lifter's, the skeleton re-aimed through them -> a short
-robust refinement against the 2D (bone scales estimated here) anchored to those poses (optionally
-pulled to the lifter's seen joints) -> ground from foot contacts
--> world frame, ground at y = 0. Hidden joints and empty frames come from the prior alone.
+lifter's root-relative joints of every frame, lightly smoothed in time -> overlapping windows of every
+track, all in one batch -> few-step DDIM (optional reprojection guidance on the x0 estimate), several
+hypotheses per window, the one closest to the lifter's joints where they are seen (else to the 2D)
+kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
+infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
+through them -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
+here) anchored to those poses -> ground from foot contacts -> world frame, ground at y = 0. Without a
+lifter, hidden joints and empty frames come from the prior alone.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from .cleanup import plant_feet
 from .keypoint_formats import CANONICAL
 from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
-from .motion import FEATURE_DIM, Motion
+from .motion import FEATURE_DIM, Motion, smooth_in_time
 from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
@@ -37,14 +38,16 @@ class ReconstructConfig:
     guidance_t_max: float = 0.8      # guide only below this diffusion time
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
     refine_iters: int = 100          # refinement: steps on everything (0 = the prior's output only)
-    refine_anchor: float = 0.2       # weight keeping the refinement close to the prior's motion
-    refine_anchor_hidden: float = 0.0  # added to it for joints not seen (scaled by 1 - visibility):
-                                     # where there is no 2D, the prior's pose is all there is
+    refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_lr: float = 0.05          # Adam step of the refinement on everything
     hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
-    lift_mix: float = 0.7            # before refinement, move the prior's seen joints this far towards the
+    lift_mix: float = 0.85           # before refinement, move the prior's seen joints this far towards the
                                      # lifter's (0 = the prior alone, 1 = the lifter's where seen)
+    lift_mix_hidden: float = 0.85    # the same for joints not seen (the lifter infers them from context;
+                                     # measured better than the prior's inpainting, 131 vs 153 mm)
+    lift_smooth: int = 2             # passes of a [1, 2, 1] / 4 temporal filter over the lifter's joints
+                                     # (it regresses each frame: with missing keypoints it jitters)
     lift_mirror: bool = False        # average the lifter over the 2D and its mirror image (measured:
                                      # PA 0.3-1 mm lower, WA with missing frames 6 mm higher; off)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
@@ -133,17 +136,20 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, seen: Tensor, cfg: Reconstruc
     with torch.no_grad():
         r, v = rays.to(prior.device), vis.to(prior.device)
         joints = (lift_mirrored(prior.lifter, r, v) if cfg.lift_mirror else prior.lifter(r, v)).cpu()   # (P, T, 22, 3)
+    if cfg.lift_smooth > 0:
+        joints = smooth_in_time(joints, cfg.lift_smooth)
     return JointTargets(joints, seen, cfg.lift_weight)
 
 
-def blend_with_targets(motion: Motion, targets, mix: float) -> Motion:
+def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 0.0) -> Motion:
     """The motion's poses moved towards ``targets`` (``fit.JointTargets``): each root-relative joint goes
-    ``mix * weight`` of the way to its target, then the skeleton is re-aimed through the moved joints
-    top-down (``bvh.solve_rotations``: the smallest change of each bone's rotation, twists kept), so bone
+    ``mix * weight + mix_hidden * (1 - weight)`` of the way to its target, then the skeleton is
+    re-aimed through the moved joints top-down (``bvh.solve_rotations``: the smallest change of each bone's rotation, twists kept), so bone
     lengths stay. Root position and orientation stay. Gravity-view motion in, gravity-view motion out."""
     from .bvh import solve_rotations
     pos, glob = motion.fk()                                                      # (P, T, 22, 3), (P, T, 22, 3, 3)
-    w = (mix * targets.weight.to(pos))[..., None]
+    seen = targets.weight.to(pos)
+    w = (mix * seen + mix_hidden * (1 - seen))[..., None]
     goal = pos[..., :1, :] + w * targets.joints.to(pos) + (1 - w) * (pos - pos[..., :1, :])
     rot = []
     for i in range(motion.batch):
@@ -153,18 +159,14 @@ def blend_with_targets(motion: Motion, targets, mix: float) -> Motion:
     return replace(motion, rot=torch.stack(rot))
 
 
-def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None,
-           seen: Tensor | None = None) -> Motion:
+def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
     the prior's output (this is where the bone scales are estimated) and, given ``targets``
-    (``fit.JointTargets``), pulled towards those joints; with ``seen`` (P, T, 22, ``joint_visibility``)
-    the anchor is stronger on joints not seen (``refine_anchor_hidden``). Returns a world-frame motion."""
+    (``fit.JointTargets``), pulled towards those joints. Returns a world-frame motion."""
     from .fit import FitConfig, fit
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr))
     anchor = cfg.refine_anchor
-    if seen is not None and cfg.refine_anchor_hidden > 0:
-        anchor = anchor + cfg.refine_anchor_hidden * (1 - seen)                  # (P, T, 22)
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
 
 
@@ -178,10 +180,10 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     seen = joint_visibility(vis.clamp(0, 1))                                     # (P, T, 22)
     targets = lift_targets(prior, rays, vis, seen, cfg)
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
-    if targets is not None and cfg.lift_mix > 0:
-        motion = blend_with_targets(motion, targets, cfg.lift_mix)
+    if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
+        motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
     if cfg.refine_iters > 0:
-        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None, seen)
+        motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:
         from .fit import place_on_ground
         motion = place_on_ground(motion)

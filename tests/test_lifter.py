@@ -154,7 +154,27 @@ def test_blend_with_targets_reaches_reachable_joints_and_keeps_what_is_unseen():
     assert (same.fk()[0] - first.fk()[0]).abs().max() < 1e-4
     unseen = blend_with_targets(first, JointTargets(goal, torch.zeros(1, 6, 22), 1.0), 1.0)
     assert (unseen.fk()[0] - first.fk()[0]).abs().max() < 1e-4
+    inferred = blend_with_targets(first, JointTargets(goal, torch.zeros(1, 6, 22), 1.0), 0.0, mix_hidden=1.0)
+    j = inferred.fk()[0]
+    assert ((j - j[..., :1, :]) - goal).norm(dim=-1).max() < 1e-3   # unseen joints follow with mix_hidden
     assert torch.equal(out.root_pos, first.root_pos)
+
+
+def test_smooth_in_time_keeps_constants_and_lines_and_damps_jitter():
+    from seqprior.motion import smooth_in_time, smooth_motion
+    from seqprior.synthetic import SyntheticConfig, generate
+    m = generate(1, SyntheticConfig(frames=12), torch.Generator().manual_seed(0))[0]
+    sm = smooth_motion(m, 2)
+    eye = torch.eye(3).expand_as(sm.rot)
+    assert torch.allclose(sm.rot @ sm.rot.transpose(-1, -2), eye, atol=1e-5) and torch.equal(sm.scales, m.scales)
+    t = torch.arange(20.0)
+    const, line = torch.full((2, 20, 3), 1.5), (0.1 * t)[None, :, None].expand(2, 20, 3)
+    assert torch.allclose(smooth_in_time(const, 3), const)
+    assert torch.allclose(smooth_in_time(line, 2)[:, 2:-2], line[:, 2:-2], atol=1e-6)   # ends replicate
+    jitter = line + 0.05 * (-1.0) ** t[None, :, None]
+    acc = lambda x: (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).abs().mean()  # noqa: E731
+    assert acc(smooth_in_time(jitter, 2)) < 0.2 * acc(jitter)
+    assert smooth_in_time(jitter, 0) is jitter
 
 
 def test_mirror_averaged_lift_is_mirror_equivariant():
