@@ -100,8 +100,8 @@ def forward_kinematics(root_pos: Tensor, local_rot: Tensor, offsets: Tensor,
     # joints first, frames last: each 3x3 product is then 27 multiply-adds over long rows, faster on
     # CPU (forward and backward) than batched matmuls of tiny matrices; unbind once rather than index
     # per joint (indexing's backward writes a full-size zero gradient for every joint)
-    rots = local_rot.reshape(-1, J, 3, 3).permute(1, 2, 3, 0).unbind(0)                # J x (3, 3, N)
-    offs = offsets.expand(*batch, J, 3).reshape(-1, J, 3).permute(1, 2, 0).unbind(0)   # J x (3, N)
+    rots = local_rot.reshape(-1, J, 3, 3).permute(1, 2, 3, 0).contiguous().unbind(0)   # J x (3, 3, N)
+    offs = offsets.expand(*batch, J, 3).reshape(-1, J, 3).permute(1, 2, 0).contiguous().unbind(0)  # J x (3, N)
     glob: list[Tensor] = [rots[0]]
     pos: list[Tensor] = [root_pos.expand(*batch, 3).reshape(-1, 3).T]
     for j in range(1, J):
