@@ -144,8 +144,9 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, seen: Tensor, cfg: Reconstruc
 def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 0.0) -> Motion:
     """The motion's poses moved towards ``targets`` (``fit.JointTargets``): each root-relative joint goes
     ``mix * weight + mix_hidden * (1 - weight)`` of the way to its target, then the skeleton is
-    re-aimed through the moved joints top-down (``bvh.solve_rotations``: the smallest change of each bone's rotation, twists kept), so bone
-    lengths stay. Root position and orientation stay. Gravity-view motion in, gravity-view motion out."""
+    re-aimed through the moved joints top-down (``bvh.solve_rotations``: the smallest change of each
+    bone's rotation, twists kept), so bone lengths stay. Root position and orientation stay.
+    Gravity-view motion in, gravity-view motion out."""
     from .bvh import solve_rotations
     pos, glob = motion.fk()                                                      # (P, T, 22, 3), (P, T, 22, 3, 3)
     seen = targets.weight.to(pos)
