@@ -472,8 +472,9 @@ def retarget(clip: BVHClip, fps: float = 30.0, table: RetargetTable | None = Non
              unit_scale: float | None = None) -> tuple[Motion, dict]:
     """Retarget a BVH clip to our skeleton at ``fps``. Returns a Motion (batch 1, float32) and info:
     source_positions (T, Jb, 3), source_rotations (T, Jb, 3, 3) (global) and source_names,
-    target_positions (T, 22, 3) (the table applied), retargeted (T, 22, 3) (our FK, float64), scales (4,), unit_scale, table (its name), ground (the
-    source height moved to y = 0), joint_error (22,) mean metres, error_{limbs,all}_{mean,max} metres.
+    target_positions (T, 22, 3) (the table applied), retargeted (T, 22, 3) (our FK, float64), scales
+    (4,), unit_scale, table (its name), ground (the source height moved to y = 0), joint_error (22,)
+    mean metres, error_{limbs,all}_{mean,max} metres.
     Ground rule: over the clip, the lowest contact joint, relative to its flat-foot height
     (``flat_foot_heights``), touches y = 0; so no foot joint ever goes below its sole height."""
     table = table or find_retarget_table(clip.names)

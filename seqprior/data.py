@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .bvh import BVHError, read_bvh, retarget
-from .keypoint_formats import CANONICAL, FORMATS
+from .keypoint_formats import CANONICAL, FORMATS, NUM_CANONICAL
 from .motion import Motion
 from .observations import CameraBatch, CameraConfig, CorruptionConfig, observe, sample_cameras
 from .rotations import matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
@@ -129,7 +129,7 @@ class MotionWindows:
         self.mirror_prob, self.position_range = mirror_prob, position_range
         need = math.ceil(frames * max(speed_range))
         if residuals is not None:
-            residuals = [r if r is not None else torch.zeros(c.frames, len(CANONICAL.joints), 3)
+            residuals = [r if r is not None else torch.zeros(c.frames, NUM_CANONICAL, 3)
                          for c, r in zip(clips, residuals) if c.frames >= need]
         clips = [c for c in clips if c.frames >= need]
         if not clips:

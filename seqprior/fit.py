@@ -368,7 +368,9 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     the 6D rotations); ``targets``: root-relative joints to pull
     stage 2 towards. Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
-    fmt = calibrated(load_format(kp.format)) if cfg.calibrated_markers else load_format(kp.format)
+    fmt = load_format(kp.format)
+    if cfg.calibrated_markers:
+        fmt = calibrated(fmt)
     fps = float(kp.fps or 30.0)
     obs = kp.data.float()
     if init is None:

@@ -86,16 +86,20 @@ def calibrated(fmt: KeypointFormat) -> KeypointFormat:
 
 
 def marker_positions(joint_pos: Tensor, glob_rot: Tensor, fmt: KeypointFormat,
-                     scale: Tensor | None = None) -> Tensor:
+                     scale: Tensor | None = None, residual: Tensor | None = None) -> Tensor:
     """3D keypoints from a posed skeleton.
 
     joint_pos: (..., 22, 3); glob_rot: (..., 22, 3, 3) global joint rotations (from FK);
-    scale: optional (...,) multiplier of the offsets (overall body size). Returns (..., K, 3).
+    scale: optional (...,) multiplier of the offsets (overall body size); residual: optional
+    (..., K, 3) per-marker displacements in the same joint frames, added to the (scaled) offsets
+    (``mocap_markers.marker_residuals``). Returns (..., K, 3).
     """
     idx = list(fmt.joints)
     off = fmt.offsets_tensor(joint_pos.dtype, joint_pos.device)               # (K, 3)
     if scale is not None:
         off = off * scale[..., None, None]                                     # (..., K, 3)
+    if residual is not None:
+        off = off + residual.to(off)                                           # (..., K, 3)
     return joint_pos[..., idx, :] + (glob_rot[..., idx, :, :] @ off[..., None])[..., 0]
 
 

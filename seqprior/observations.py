@@ -445,12 +445,10 @@ def project_markers(motion: Motion, cams: CameraBatch, fmt: KeypointFormat, min_
                     residual: Tensor | None = None) -> Tensor:
     """Clean keypoints of ``fmt`` seen by ``cams``: (B, T, K, 3) pixels and confidence 1, or 0
     (and x = y = 0) for markers closer than ``min_depth`` to the camera plane or behind it.
-    ``residual`` (B, T, K, 3): per-marker displacements in the frames of the joints the markers ride
-    on (``mocap_markers.marker_residuals``: where a source skeleton puts them instead), added."""
+    ``residual`` (B, T, K, 3): per-marker displacements (``marker_positions``; where a source skeleton
+    puts the markers instead)."""
     pos, glob = motion.fk()
-    X = marker_positions(pos, glob, fmt, scale=motion.scales[:, :1])
-    if residual is not None:
-        X = X + (glob[..., list(fmt.joints), :, :] @ residual.to(X)[..., None])[..., 0]
+    X = marker_positions(pos, glob, fmt, scale=motion.scales[:, :1], residual=residual)
     uv, depth = cams.project(X)
     front = (depth > min_depth)[..., None].to(uv)
     return torch.cat([uv * front, front], -1)
