@@ -22,7 +22,7 @@ from torch import Tensor
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
 from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
-from .motion import ROTATIONS, Motion, smooth_motion
+from .motion import ROTATIONS, Motion, keyframes, motion_at, motion_from_keyframes, smooth_motion
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
@@ -57,7 +57,12 @@ class FitConfig:
     w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
     smooth_passes: int = 1                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
-                                                # the smoothness terms leave (accel error -25 %, PA same)
+                                                # the smoothness terms leave (accel error -25 %, PA same);
+                                                # stride - 1 more after interpolating between keyframes
+    stride: int = 2                             # solve every stride-th frame (and the last), interpolate the
+                                                # rest: what converges slowly (depth, scales, facing) is
+                                                # smooth in time, and each iteration costs 1 / stride
+                                                # (held-out 4 s: PA 101 -> 81, WA 148 -> 112 mm)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
 
@@ -246,30 +251,56 @@ def _body_markers(local: Tensor, scales: Tensor, fmt: KeypointFormat) -> Tensor:
     return marker_positions(pos, glob, fmt, scales[:, 0])
 
 
-def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, init: Motion) -> Tensor:
+def group_chains(init: Motion, fmt: KeypointFormat) -> tuple[Tensor, Tensor]:
+    """With the rotations of ``init`` held, its markers are affine in the bone scales (FK is linear in
+    the offsets): markers = root + sum_g scale_g * chains[g] + fixed. Returns chains (B, T, 3, K, 3)
+    for the torso, arms and legs groups and the fixed part (B, T, K, 3) (the markers' own offsets)."""
+    B, T = init.batch, init.frames
+    zero = init.root_pos.new_zeros(B, T, 3)
+    overall = init.scales[:, :1]
+    _, glob = init.fk()
+    chains = []
+    for g in range(1, 4):
+        only = torch.ones_like(init.scales)
+        only[:, 1:] = (torch.arange(1, 4) == g).to(only)                         # this group's bones alone
+        pos, _ = forward_kinematics(zero, init.rot, (scaled_offsets(only) * overall[..., None])[:, None])
+        chains.append(marker_positions(pos, glob, fmt, torch.zeros(B, T, dtype=pos.dtype)))
+    fixed = marker_positions(torch.zeros_like(pos), glob, fmt, overall.expand(-1, T))
+    return torch.stack(chains, 2), fixed
+
+
+def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, init: Motion) -> tuple[Tensor, Tensor]:
     """Stage 1 with an initial motion: per-frame translations (B, T, 3) that place ``init``'s poses
     where the 2D puts them (a prior's own depths may be off: monocular depth comes only from body
-    size), starting from the 2D-size depth estimate. The correction itself must vary slowly, so the
-    initial motion's own dynamics are kept (``w_shift_vel``, ``w_shift_acc``)."""
+    size), starting from the 2D-size depth estimate, and the bone scales (B, 4) of the torso, arms and
+    legs with them (they set the size, so the depth: left to stage 2 they move slowly, and the depths
+    with them). Cheap: with the poses held the markers are affine in the scales (``group_chains``).
+    The correction itself must vary slowly, so the initial motion's own dynamics are kept
+    (``w_shift_vel``, ``w_shift_acc``)."""
     with torch.no_grad():
-        pos, glob = init.fk()
-        markers = marker_positions(pos, glob, fmt, init.scales[:, :1].expand(-1, init.frames))
+        chains, fixed = group_chains(init, fmt)
+        scales0 = init.scales.clone()
+        scales0[:, 1:] = scales0[:, 1:].clamp(*SCALE_RANGE)
     # start from one offset for the whole clip (the median of the per-frame 2D-size estimates): per-frame
     # sizes jump where limbs are hidden (a short torso alone reads as a far person)
     root0, valid = initial_root(kp, fmt, cam)
     d = (root0 - init.root_pos).masked_fill(~valid[..., None], float("nan"))
     guess = d.nanmedian(1, keepdim=True).values.nan_to_num(0.0).expand_as(d)   # no 2D at all: keep init
     shift = guess.clone().requires_grad_(True)
+    logits = _scale_logits(scales0).requires_grad_(True)
+    overall = scales0[:, :1]
     norm = kp[..., 2].sum().clamp(min=1.0)
     fps = float(init.fps)
 
     def loss() -> Tensor:
+        s = _scales(logits, overall)[:, 1:]                                      # (B, 3)
+        markers = (init.root_pos + shift)[:, :, None] + fixed + (s[:, None, :, None, None] * chains).sum(2)
         vel, acc = smoothness(shift[:, :, None], fps)
-        return (reprojection(markers + shift[:, :, None], kp, cam, cfg.sigma_px).sum() / norm
-                + cfg.w_shift_vel * vel + cfg.w_shift_acc * acc)
+        return (reprojection(markers, kp, cam, cfg.sigma_px).sum() / norm
+                + cfg.w_shift_vel * vel + cfg.w_shift_acc * acc + cfg.w_scale * torch.log(s).square().sum(-1).mean())
 
-    _adam([shift], cfg.lr[0], cfg.iterations[0], loss)
-    return shift.detach()
+    _adam([shift, logits], cfg.lr[0], cfg.iterations[0], loss)
+    return shift.detach(), _scales(logits, overall).detach()
 
 
 def floor_penalty(joints: Tensor, ground: Tensor, clearance: Tensor, tau: float) -> Tensor:
@@ -342,8 +373,7 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
 
     _adam([root, r6, logits, ground], cfg.lr[1], cfg.iterations[1], loss)
     with torch.no_grad():
-        return smooth_motion(Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts,
-                                    _scales(logits, overall).detach(), fps), cfg.smooth_passes)
+        return Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts, _scales(logits, overall).detach(), fps)
 
 
 def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float,
@@ -365,24 +395,33 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     (batch = persons, ground at y = 0, the camera at height -ground) with contacts from foot height
     and speed. ``init``: an initial gravity-view motion (B = P) to start from and, with
     ``anchor_weight`` > 0 (a number, or per joint and frame (B, T, 22)), stay close to (distance of
-    the 6D rotations); ``targets``: root-relative joints to pull
-    stage 2 towards. Same inputs and generator, same output."""
+    the 6D rotations); ``targets``: root-relative joints to pull stage 2 towards. Both stages run on
+    the keyframes of ``cfg.stride``; the frames between are interpolated and smoothed.
+    Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
     fmt = load_format(kp.format)
     if cfg.calibrated_markers:
         fmt = calibrated(fmt)
     fps = float(kp.fps or 30.0)
-    obs = kp.data.float()
+    T = kp.frames
+    idx = keyframes(T, cfg.stride)
+    fps_k = fps / max(1, cfg.stride)
+    obs = kp.data.float()[:, idx]                                              # (P, N, K, 3)
     if init is None:
-        start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps, generator), None
+        start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator), None
     else:
-        init = init.detach()
-        shift = fit_offset(obs, fmt, cam, cfg, init)
-        scales = init.scales.float().clone()
-        scales[:, 1:] = scales[:, 1:].clamp(*SCALE_RANGE)
-        start = replace(init, root_pos=init.root_pos.float() + shift, rot=init.rot.float(), scales=scales, fps=fps)
+        d = init.detach()
+        init = motion_at(replace(d, root_pos=d.root_pos.float(), rot=d.rot.float(), scales=d.scales.float()), idx, fps_k)
+        shift, scales = fit_offset(obs, fmt, cam, cfg, init)
+        start = replace(init, root_pos=init.root_pos + shift, scales=scales)
         anchor = start
-    gv = fit_all(obs, fmt, cam, cfg, fps, start, anchor, anchor_weight, targets)
+    if torch.is_tensor(anchor_weight) and anchor_weight.dim() >= 2:
+        anchor_weight = anchor_weight[:, idx]
+    if targets is not None:
+        targets = replace(targets, joints=targets.joints[:, idx], weight=targets.weight[:, idx])
+    gv = fit_all(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
+    # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
+    gv = smooth_motion(motion_from_keyframes(gv, idx, T, fps), cfg.smooth_passes + max(1, cfg.stride) - 1)
     return place_on_ground(gv)
 
 

@@ -135,6 +135,36 @@ def smooth_motion(motion: Motion, passes: int) -> Motion:
                    rot=rot6d_to_matrix(smooth_in_time(matrix_to_rot6d(motion.rot), passes)))
 
 
+def keyframes(T: int, stride: int) -> Tensor:
+    """Every ``stride``-th frame of T, and the last: (N,) increasing frame indices."""
+    idx = torch.arange(0, T, max(1, stride))
+    return idx if int(idx[-1]) == T - 1 else torch.cat([idx, torch.tensor([T - 1])])
+
+
+def interpolate_frames(x: Tensor, idx: Tensor, T: int) -> Tensor:
+    """Values at frames ``idx`` (N,) to every frame of T, linearly. x (B, N, ...) -> (B, T, ...)."""
+    t = torch.arange(T)
+    lo = (torch.searchsorted(idx, t, right=True) - 1).clamp(0, len(idx) - 1)
+    hi = (lo + 1).clamp(max=len(idx) - 1)
+    w = ((t - idx[lo]).to(x.dtype) / (idx[hi] - idx[lo]).clamp(min=1).to(x.dtype)).clamp(0, 1)
+    w = w.reshape(1, T, *([1] * (x.dim() - 2)))
+    return x[:, lo] * (1 - w) + x[:, hi] * w
+
+
+def motion_at(motion: Motion, idx: Tensor, fps: float) -> Motion:
+    """The frames ``idx`` (N,) of a motion, as a motion at ``fps``."""
+    return replace(motion, root_pos=motion.root_pos[:, idx], rot=motion.rot[:, idx],
+                   contacts=motion.contacts[:, idx], fps=fps)
+
+
+def motion_from_keyframes(motion: Motion, idx: Tensor, T: int, fps: float) -> Motion:
+    """Inverse of ``motion_at``: a motion known at frames ``idx`` to every frame of T at ``fps``, root
+    positions, contacts and 6D rotations interpolated linearly (rotations re-orthonormalised)."""
+    return replace(motion, root_pos=interpolate_frames(motion.root_pos, idx, T),
+                   rot=rot6d_to_matrix(interpolate_frames(matrix_to_rot6d(motion.rot), idx, T)),
+                   contacts=interpolate_frames(motion.contacts, idx, T), fps=fps)
+
+
 def root_to_model(x: Tensor) -> Tensor:
     """Features -> the model's space, where the root position is (x/z, y/z, log z): where the pelvis
     is seen and how far away, which the 2D determines almost additively. (..., D) -> (..., D)."""

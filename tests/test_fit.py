@@ -5,11 +5,11 @@ import torch
 
 from seqprior import metrics
 from seqprior.camera import Camera
-from seqprior.fit import FitConfig, fit, hinge_penalty, neutral_pose
+from seqprior.fit import FitConfig, fit, group_chains, hinge_penalty, neutral_pose
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
-from seqprior.motion import Motion
-from seqprior.rotations import axis_rotation, yaw_matrix
+from seqprior.motion import Motion, interpolate_frames, keyframes, motion_at, motion_from_keyframes
+from seqprior.rotations import axis_angle_to_matrix, axis_rotation, yaw_matrix
 from seqprior.skeleton import JOINT_NAMES
 
 J = JOINT_NAMES.index
@@ -97,3 +97,56 @@ def test_hinge_penalty_prefers_natural_bends():
     bent[0, J("left_knee")] = axis_rotation("X", torch.tensor(0.8))
     hyper[0, J("left_knee")] = axis_rotation("X", torch.tensor(-0.8))
     assert hinge_penalty(hyper) > 10 * hinge_penalty(bent)
+
+
+def test_keyframes_and_interpolation_are_exact_at_keys_and_linear_between():
+    assert keyframes(10, 4).tolist() == [0, 4, 8, 9]                          # the last frame is always solved
+    assert keyframes(9, 4).tolist() == [0, 4, 8]
+    assert keyframes(1, 4).tolist() == [0] and keyframes(5, 1).tolist() == list(range(5))
+    t = torch.arange(10, dtype=torch.float64)
+    x = torch.stack([3 * t - 1, -t], -1)[None]                              # (1, 10, 2) linear in time
+    idx = keyframes(10, 4)
+    back = interpolate_frames(x[:, idx], idx, 10)
+    assert torch.allclose(back, x, atol=1e-12)
+    one = interpolate_frames(x[:, :1], torch.tensor([0]), 1)
+    assert torch.equal(one, x[:, :1])
+
+
+def test_motion_keyframes_round_trip():
+    m = walk(T=13)
+    idx = keyframes(13, 3)
+    sub = motion_at(m, idx, m.fps / 3)
+    assert sub.frames == len(idx) and sub.fps == 10.0
+    up = motion_from_keyframes(sub, idx, 13, m.fps)
+    assert up.frames == 13 and up.fps == m.fps
+    assert torch.allclose(up.rot[:, idx], m.rot[:, idx], atol=1e-5)          # keyframes kept
+    assert torch.allclose(up.root_pos, m.root_pos, atol=1e-5)                # the root moves linearly
+    # between keyframes the rotations are proper and close to the motion's (smooth swing)
+    R = up.rot.double()
+    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-5)
+    assert (up.rot - m.rot).abs().max() < 0.05
+
+
+def test_markers_are_affine_in_the_bone_scales():
+    g = torch.Generator().manual_seed(0)
+    B, T = 2, 5
+    m = Motion(torch.randn(B, T, 3, generator=g, dtype=torch.float64),
+               axis_angle_to_matrix(torch.randn(B, T, 22, 3, generator=g, dtype=torch.float64)),
+               torch.zeros(B, T, 4), torch.rand(B, 4, generator=g, dtype=torch.float64) + 0.5, 30.0)
+    fmt = load_format("body25")
+    chains, fixed = group_chains(m, fmt)
+    pos, glob = m.fk()
+    ref = marker_positions(pos, glob, fmt, m.scales[:, :1].expand(-1, T))
+    mine = m.root_pos[:, :, None] + fixed + (m.scales[:, None, 1:, None, None] * chains).sum(2)
+    assert torch.allclose(mine, ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("T", [1, 3, 21])
+def test_strided_fit_returns_every_frame(T):
+    m = walk(T=T)
+    kp = observe(m)
+    out = fit(kp, CAM, FitConfig(iterations=(40, 40), stride=4))
+    assert out.frames == T and torch.isfinite(out.joint_positions()).all()
+    if T > 1:   # interpolated frames move smoothly: no joint jumps more than 15 cm between frames
+        j = out.joint_positions()
+        assert (j[1:] - j[:-1]).norm(dim=-1).max() < 0.15
