@@ -30,7 +30,7 @@ from .windows import blend_windows, split_windows, window_starts
 
 @dataclass(frozen=True)
 class ReconstructConfig:
-    steps: int = 5                   # denoising steps when the caller gives none (with 2 hypotheses
+    steps: int = 10                  # denoising steps when the caller gives none (with 2 hypotheses
                                      # per window, 10 steps measured as good as 20 on held-out clips)
     overlap: float = 0.25            # fraction of a window shared with the next
     guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
