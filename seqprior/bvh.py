@@ -406,7 +406,7 @@ def fit_root(target: Tensor, offsets: Tensor) -> tuple[Tensor, Tensor]:
     return R, Qc - torch.einsum("tab,b->ta", R, Pc)
 
 
-def solve_rotations(target: Tensor, root_rot: Tensor, root: Tensor, src_rot: Tensor,
+def solve_rotations(target: Tensor, root_rot: Tensor | None, root: Tensor, src_rot: Tensor,
                     offsets: Tensor) -> tuple[Tensor, Tensor]:
     """Global rotations (T, 22, 3, 3) and the joint positions (T, 22, 3) they give, solved top-down from
     the root pose (root_rot (T, 3, 3), root (T, 3)) so each of our bones (rest ``offsets`` (22, 3))
@@ -414,16 +414,19 @@ def solve_rotations(target: Tensor, root_rot: Tensor, root: Tensor, src_rot: Ten
     is, not along the source bone, stops position errors adding up down a chain. One child: the
     smallest correction of the source joint's global rotation ``src_rot`` (T, 22, 3, 3) that aims the
     bone (keeps its twist). Several children: the best rotation of all child bones (Kabsch).
-    No child: src_rot."""
+    No child: src_rot. ``root_rot`` None: the root is aimed like any joint (Kabsch of hips and spine)."""
     glob, pos = list(src_rot.unbind(1)), [root] + [None] * (len(SKELETON.names) - 1)
-    glob[0] = root_rot
+    if root_rot is not None:
+        glob[0] = root_rot
     for j in range(len(SKELETON.names)):
         kids = [k for k, p in enumerate(SKELETON.parents) if p == j]
-        if j > 0 and len(kids) == 1:
+        if j == 0 and root_rot is not None:
+            pass
+        elif len(kids) == 1:
             k = kids[0]
             aim = torch.einsum("tab,b->ta", src_rot[:, j], offsets[k])
             glob[j] = rotation_between(aim, target[:, k] - pos[j]) @ src_rot[:, j]
-        elif j > 0 and len(kids) > 1:
+        elif len(kids) > 1:
             glob[j] = _kabsch(offsets[kids], target[:, kids] - pos[j][:, None])
         for k in kids:
             pos[k] = pos[j] + torch.einsum("tab,b->ta", glob[j], offsets[k])

@@ -9,7 +9,11 @@ standing pose, knees and elbows bend one way only), a bone-scale prior and, opti
 to an initial motion (``init``: e.g. a prior's reconstruction, refined by the same routine).
 Stage 1 fits the root position and orientation per frame from the torso keypoints, starting from
 four facing directions (towards, away, both sides) and keeping per frame the best; stage 2 fits
-everything with the temporal terms, which also fill the frames without detection.
+everything with the temporal terms, which also fill the frames without detection. Both stages run on
+keyframes (every ``stride``-th frame and the last); the frames between are interpolated and smoothed.
+What first-order steps fix slowly (the depth over time, bone scales, facing) varies slowly in time, so
+at stride 2 the same iterations converge further at half the cost (held-out clips, 4 s: PA 101 -> 81
+mm, WA 148 -> 116 mm; the refinement of a prior's motion at stride 2: WA 103 -> 72 mm clean).
 """
 from __future__ import annotations
 
@@ -59,10 +63,9 @@ class FitConfig:
     smooth_passes: int = 1                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
                                                 # the smoothness terms leave (accel error -25 %, PA same);
                                                 # stride - 1 more after interpolating between keyframes
-    stride: int = 2                             # solve every stride-th frame (and the last), interpolate the
-                                                # rest: what converges slowly (depth, scales, facing) is
-                                                # smooth in time, and each iteration costs 1 / stride
-                                                # (held-out 4 s: PA 101 -> 81, WA 148 -> 112 mm)
+    stride: int = 2                             # solve every stride-th frame (and the last), interpolate
+                                                # the rest (see the module docstring; 4 measured about as
+                                                # good for the fit, worse for fast motion in refinement)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
 

@@ -7,8 +7,8 @@ hypotheses per window, the one closest to the lifter's joints where they are see
 kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
 infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
 through them -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
-here) anchored to those poses -> ground from foot contacts -> world frame, ground at y = 0. Without a
-lifter, hidden joints and empty frames come from the prior alone.
+here, on every 2nd frame, the rest interpolated) anchored to those poses -> ground from foot contacts ->
+world frame, ground at y = 0. Without a lifter, hidden joints and empty frames come from the prior alone.
 """
 from __future__ import annotations
 
@@ -41,8 +41,9 @@ class ReconstructConfig:
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_lr: float = 0.05          # Adam step of the refinement on everything
     refine_stride: int = 2           # refine every 2nd frame, interpolate the rest (``FitConfig.stride``;
-                                     # from the prior's start, measured better than every frame and
-                                     # every 2nd: WA 103 -> 76 mm clean, at a quarter of the cost)
+                                     # held-out clips: WA 103 -> 72 mm clean at half the cost; 4 was
+                                     # cheaper still but lost fast motion: a running clip PA 77 at
+                                     # every frame, 80 at every 2nd, 85 at every 4th)
     hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
     lift_mix: float = 0.85           # before refinement, move the prior's seen joints this far towards the
@@ -148,8 +149,9 @@ def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 
     """The motion's poses moved towards ``targets`` (``fit.JointTargets``): each root-relative joint goes
     ``mix * weight + mix_hidden * (1 - weight)`` of the way to its target, then the skeleton is
     re-aimed through the moved joints top-down (``bvh.solve_rotations``: the smallest change of each
-    bone's rotation, twists kept), so bone lengths stay. Root position and orientation stay.
-    Gravity-view motion in, gravity-view motion out."""
+    bone's rotation, twists kept), so bone lengths stay. The root position stays; the root orientation is
+    re-aimed through the moved hips and spine like any joint (8 benchmark clips: PA 39.4 -> 38.0 mm clean,
+    50.5 -> 48.8 with frames missing). Gravity-view motion in, gravity-view motion out."""
     from .bvh import solve_rotations
     pos, glob = motion.fk()                                                      # (P, T, 22, 3), (P, T, 22, 3, 3)
     seen = targets.weight.to(pos)
@@ -157,7 +159,7 @@ def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 
     goal = pos[..., :1, :] + w * targets.joints.to(pos) + (1 - w) * (pos - pos[..., :1, :])
     rot = []
     for i in range(motion.batch):
-        g, _ = solve_rotations(goal[i].double(), glob[i, :, 0].double(), motion.root_pos[i].double(),
+        g, _ = solve_rotations(goal[i].double(), None, motion.root_pos[i].double(),
                                glob[i].double(), scaled_offsets(motion.scales[i].double()))
         rot.append(global_to_local(g).to(motion.rot.dtype))
     return replace(motion, rot=torch.stack(rot))

@@ -169,3 +169,19 @@ def test_load_dir(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(BVHError, match="no .bvh"):
         load_bvh_dir(tmp_path / "empty")
+
+
+def test_solve_rotations_recovers_a_pose_with_or_without_its_root_rotation():
+    from seqprior.bvh import solve_rotations
+    from seqprior.rotations import axis_angle_to_matrix
+    from seqprior.skeleton import forward_kinematics, scaled_offsets
+    g = torch.Generator().manual_seed(0)
+    T = 4
+    local = axis_angle_to_matrix(0.5 * torch.randn(T, 22, 3, generator=g, dtype=torch.float64))
+    root = torch.randn(T, 3, generator=g, dtype=torch.float64)
+    offsets = scaled_offsets(torch.tensor([1.0, 0.9, 1.1, 1.05], dtype=torch.float64))
+    pos, glob = forward_kinematics(root, local, offsets)
+    rest = torch.eye(3, dtype=torch.float64).expand(T, 22, 3, 3)
+    for root_rot in (glob[:, 0], None):                     # None: the root is aimed through hips and spine
+        _, got = solve_rotations(pos, root_rot, root, rest, offsets)
+        assert torch.allclose(got, pos, atol=1e-9)
