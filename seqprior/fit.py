@@ -376,7 +376,8 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
 
     _adam([root, r6, logits, ground], cfg.lr[1], cfg.iterations[1], loss)
     with torch.no_grad():
-        return Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts, _scales(logits, overall).detach(), fps)
+        return Motion(root.detach(), rot6d_to_matrix(r6.detach()), start.contacts, _scales(logits, overall).detach(),
+                      fps)
 
 
 def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float,
@@ -414,7 +415,8 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator), None
     else:
         d = init.detach()
-        init = motion_at(replace(d, root_pos=d.root_pos.float(), rot=d.rot.float(), scales=d.scales.float()), idx, fps_k)
+        d = replace(d, root_pos=d.root_pos.float(), rot=d.rot.float(), scales=d.scales.float())
+        init = motion_at(d, idx, fps_k)
         shift, scales = fit_offset(obs, fmt, cam, cfg, init)
         start = replace(init, root_pos=init.root_pos + shift, scales=scales)
         anchor = start
