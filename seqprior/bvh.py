@@ -421,7 +421,7 @@ def solve_rotations(target: Tensor, root_rot: Tensor | None, root: Tensor, src_r
     for j in range(len(SKELETON.names)):
         kids = [k for k, p in enumerate(SKELETON.parents) if p == j]
         if j == 0 and root_rot is not None:
-            pass
+            pass                                                             # the given root rotation
         elif len(kids) == 1:
             k = kids[0]
             aim = torch.einsum("tab,b->ta", src_rot[:, j], offsets[k])
