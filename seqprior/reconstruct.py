@@ -52,8 +52,9 @@ class ReconstructConfig:
                                      # measured better than the prior's inpainting, 131 vs 153 mm)
     lift_smooth: int = 2             # passes of a [1, 2, 1] / 4 temporal filter over the lifter's joints
                                      # (it regresses each frame: with missing keypoints it jitters)
-    lift_mirror: bool = False        # average the lifter over the 2D and its mirror image (measured:
-                                     # PA 0.3-1 mm lower, WA with missing frames 6 mm higher; off)
+    lift_mirror: bool = True         # average the lifter over the 2D and its mirror image (held-out
+                                     # clips, 4 s: clean PA 45.4 -> 43.6, WA 76.7 -> 71.8 mm; hidden
+                                     # joints 123.5 -> 125.0; better again on WA with frames missing)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
