@@ -54,7 +54,7 @@ class ReconstructConfig:
                                      # (it regresses each frame: with missing keypoints it jitters)
     lift_mirror: bool = True         # average the lifter over the 2D and its mirror image (held-out
                                      # clips, 4 s: clean PA 45.4 -> 43.6, WA 76.7 -> 71.8 mm; hidden
-                                     # joints 123.5 -> 125.0; better again on WA with frames missing)
+                                     # joints 123.5 -> 124.9; WA with frames missing 107.1 -> 102.7)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
