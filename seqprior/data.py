@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .bvh import BVHError, read_bvh, retarget
-from .keypoint_formats import CANONICAL, FORMATS, NUM_CANONICAL
+from .keypoint_formats import FORMATS, NUM_CANONICAL, mirror_canonical
 from .motion import Motion
 from .observations import CameraBatch, CameraConfig, CorruptionConfig, observe, sample_cameras
 from .rotations import matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
@@ -174,8 +174,7 @@ class MotionWindows:
         if self.residual is not None:
             residual = _lerp(self.residual, base + i0, base + i1, w)                   # (n, T, 25, 3)
             # a mirrored marker is its mirror partner's, in the mirrored (diag(-1, 1, 1)-conjugated) joint frame
-            flipped = residual[:, :, list(CANONICAL.flip)] * residual.new_tensor([-1.0, 1.0, 1.0])
-            residual = torch.where(mirror[:, None, None, None], flipped, residual)
+            residual = torch.where(mirror[:, None, None, None], mirror_canonical(residual), residual)
         return place_motion(motion, yaw, pos), residual
 
 

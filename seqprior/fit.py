@@ -267,7 +267,7 @@ def group_chains(init: Motion, fmt: KeypointFormat) -> tuple[Tensor, Tensor]:
         only = torch.ones_like(init.scales)
         only[:, 1:] = (torch.arange(1, 4) == g).to(only)                         # this group's bones alone
         pos, _ = forward_kinematics(zero, init.rot, (scaled_offsets(only) * overall[..., None])[:, None])
-        chains.append(marker_positions(pos, glob, fmt, torch.zeros(B, T, dtype=pos.dtype)))
+        chains.append(pos[..., list(fmt.joints), :])                              # the joints markers ride on
     fixed = marker_positions(torch.zeros_like(pos), glob, fmt, overall.expand(-1, T))
     return torch.stack(chains, 2), fixed
 

@@ -85,6 +85,13 @@ def calibrated(fmt: KeypointFormat) -> KeypointFormat:
     return KeypointFormat(fmt.name, fmt.names, fmt.joints, offsets, fmt.slots, fmt.flip)
 
 
+def mirror_canonical(x: Tensor) -> Tensor:
+    """Per-keypoint vectors in canonical slots seen in a mirror (x -> -x, the gravity-view frame or a
+    joint's frame conjugated by diag(-1, 1, 1)): each slot takes its left/right partner's vector with x
+    negated. (..., 25, 3) -> (..., 25, 3)."""
+    return x[..., list(CANONICAL.flip), :] * x.new_tensor([-1.0, 1.0, 1.0])
+
+
 def marker_positions(joint_pos: Tensor, glob_rot: Tensor, fmt: KeypointFormat,
                      scale: Tensor | None = None, residual: Tensor | None = None) -> Tensor:
     """3D keypoints from a posed skeleton.

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
-from .keypoint_formats import CANONICAL, NUM_CANONICAL
+from .keypoint_formats import CANONICAL, NUM_CANONICAL, mirror_canonical
 from .model import ray_feature_stats, ray_features
 from .skeleton import NUM_JOINTS, SKELETON
 
@@ -91,11 +91,9 @@ def lift_mirrored(lifter: Lifter, rays: Tensor, vis: Tensor) -> Tensor:
     """Test-time mirror averaging: the lifter on the 2D and on its mirror image (gravity-view x -> -x,
     left <-> right keypoints; training mirrors motions the same way), the second answer mirrored back,
     the two averaged. rays (B, T, K, 3), vis (B, T, K) -> (B, T, J, 3)."""
-    flip, mirror = list(CANONICAL.flip), list(SKELETON.mirror)
-    sx = rays.new_tensor([-1.0, 1.0, 1.0])
     a = lifter(rays, vis)
-    b = lifter(rays[..., flip, :] * sx, vis[..., flip])
-    return 0.5 * (a + b[..., mirror, :] * sx)
+    b = lifter(mirror_canonical(rays), vis[..., list(CANONICAL.flip)])
+    return 0.5 * (a + b[..., list(SKELETON.mirror), :] * rays.new_tensor([-1.0, 1.0, 1.0]))
 
 
 def lifter_loss(pred: Tensor, target: Tensor) -> Tensor:

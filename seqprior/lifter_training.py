@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from .checkpoint import load_checkpoint, save_checkpoint
-from .lifter import Lifter, LifterConfig, lifter_loss
+from .lifter import Lifter, LifterConfig, lifter_loss, load_lifter
 from .losses import fk_features
 from .progress import Progress
 from .training import _without_steps
@@ -122,8 +122,7 @@ class LifterTrainer:
         from .config import from_dict
         if from_dict(LifterConfig, ck["lifter"]["config"]) != self.r.lifter:
             raise ValueError(f"{path}: its lifter config differs from this run's lifter section")
-        self.model.load_state_dict({k: v.float() if v.is_floating_point() else v
-                                    for k, v in ck["lifter"]["weights"].items()})
+        self.model.load_state_dict(load_lifter(ck["lifter"], path).state_dict())
         self.log(f"initialised from {path}")
 
     def _load(self, path: Path) -> None:

@@ -302,3 +302,12 @@ def test_examples_are_deterministic(tmp_path):
     build_example(spec, CMU_DIR, tmp_path)
     for f in ["000000_keypoints.json", "000077_keypoints.json", "camera.json"]:
         assert (tmp_path / spec.name / f).read_text() == (EXAMPLES_DIR / spec.name / f).read_text()
+
+
+def test_mirror_canonical_swaps_partners_negates_x_and_is_an_involution():
+    from seqprior.keypoint_formats import mirror_canonical
+    x = torch.randn(2, 5, 25, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    m = mirror_canonical(x)
+    assert torch.equal(mirror_canonical(m), x)
+    left, right = CANONICAL.names.index("LElbow"), CANONICAL.names.index("RElbow")
+    assert torch.equal(m[..., left, 0], -x[..., right, 0]) and torch.equal(m[..., left, 1:], x[..., right, 1:])
