@@ -48,6 +48,8 @@ class DataConfig:
     format_weights: tuple[tuple[str, float], ...] = (("body25", 0.6), ("coco17", 0.2), ("coco18", 0.1),
                                                      ("mediapipe33", 0.1))
     mirror_prob: float = 0.5
+    reverse_prob: float = 0.0                 # windows played backwards (kinematics stay plausible: a
+                                              # walk reversed is a walk backwards)
     speed_range: tuple[float, float] = (0.8, 1.25)
     position_range: float = 3.0               # metres, random ground-plane placement of BVH windows
     source_markers: bool = False              # BVH windows: 2D markers where the source skeleton puts
@@ -118,14 +120,15 @@ def _lerp(x: Tensor, i0: Tensor, i1: Tensor, w: Tensor) -> Tensor:
 class MotionWindows:
     """Random T-frame windows of long clips (each a batch-1 Motion at ``fps``, ground y = 0), with a
     speed change (a window of round(T * speed) frames resampled to T: positions and 6D rotations
-    linear, contacts nearest), a random mirror, heading and ground position. Windows stay in the ground frame.
+    linear, contacts nearest), a random mirror, reversal in time (``reverse_prob``), heading and ground
+    position. Windows stay in the ground frame.
     With ``residuals`` (per clip (frames, 25, 3) ``mocap_markers.marker_residuals`` or None for none)
     ``draw`` also gives each window's canonical marker displacements, resampled and mirrored alike."""
 
     def __init__(self, clips: list[Motion], frames: int, speed_range: tuple[float, float] = (1.0, 1.0),
                  mirror_prob: float = 0.0, position_range: float = 0.0,
-                 residuals: list[Tensor | None] | None = None):
-        self.T, self.speed_range = frames, speed_range
+                 residuals: list[Tensor | None] | None = None, reverse_prob: float = 0.0):
+        self.T, self.speed_range, self.reverse_prob = frames, speed_range, reverse_prob
         self.mirror_prob, self.position_range = mirror_prob, position_range
         need = math.ceil(frames * max(speed_range))
         if residuals is not None:
@@ -160,6 +163,8 @@ class MotionWindows:
         clip = torch.multinomial(self.lengths.float(), n, replacement=True, generator=g)
         start = (torch.rand(n, generator=g) * (self.lengths[clip] - span + 1)).floor()
         s = start[:, None] + torch.linspace(0, 1, T)[None] * (span[:, None] - 1)   # (n, T) source times
+        if self.reverse_prob > 0:
+            s = torch.where((torch.rand(n, generator=g) < self.reverse_prob)[:, None], s.flip(1), s)
         i0 = s.floor().long()
         i1 = torch.minimum(i0 + 1, self.lengths[clip, None] - 1)
         base, w = self.offsets[clip, None], s - i0
@@ -229,7 +234,8 @@ def _windows(pairs: list, cfg: DataConfig, augment: bool = True) -> MotionWindow
     residuals = [r for _, r in pairs] if cfg.source_markers else None
     if not augment:
         return MotionWindows(clips, cfg.frames, position_range=cfg.position_range, residuals=residuals)
-    return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range, residuals)
+    return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range, residuals,
+                         cfg.reverse_prob)
 
 
 def _draw_formats(n: int, cfg: DataConfig, g: torch.Generator) -> list[str]:
@@ -286,7 +292,8 @@ def synthetic_pool(cfg: DataConfig, seed: int, chunk: int = 64) -> MotionWindows
             m = generate(min(chunk, cfg.synthetic_pool - len(clips)), syn, g)[0]
             clips += [m[i] for i in range(m.batch)]
             bar.update(m.batch)
-    return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range)
+    return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range,
+                         reverse_prob=cfg.reverse_prob)
 
 
 class TrainingData:

@@ -65,6 +65,20 @@ def test_windows_exact_at_natural_speed():
         assert torch.allclose(pairwise(p), pairwise(q), atol=1e-4)
 
 
+def test_windows_reversed_are_the_clip_played_backwards():
+    clip = long_clip()
+    win = MotionWindows([clip], frames=32, reverse_prob=1.0)
+    m = win.sample(6, torch.Generator().manual_seed(0))
+    ref = clip[0:1]
+    for b in range(6):
+        back = m.rot[b].flip(0)                                       # forwards again
+        err = (ref.rot[0, :-31, 1] - back[0, 1]).flatten(1).norm(dim=-1)
+        start = int(err.argmin())
+        assert torch.allclose(back[:, 1:], ref.rot[0, start:start + 32, 1:], atol=1e-5)
+        assert torch.equal(m.contacts[b].flip(0), ref.contacts[0, start:start + 32])
+        assert torch.allclose(m.root_pos[b, :, 1].flip(0), ref.root_pos[0, start:start + 32, 1], atol=1e-5)
+
+
 def test_windows_speed_resample():
     clip = long_clip()
     clip.root_pos[..., 0] = 0                                         # straight on at 1.1 m/s

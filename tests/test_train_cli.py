@@ -36,3 +36,15 @@ def test_lifter_cli_bad_input_and_tiny_run_attaches(tmp_path, capsys, tiny_check
     prior_copy.write_bytes(tiny_checkpoint.read_bytes())
     assert lifter_cli.main(["--config", str(cfg), "--out", str(tmp_path / "run"), "--attach", str(prior_copy)]) == 0
     assert Prior.load(prior_copy).lifter is not None
+
+
+def test_shipped_training_configs_load():
+    from pathlib import Path
+    from seqprior.config import load_config
+    from seqprior.lifter_training import load_lifter_run
+    configs = sorted((Path(__file__).resolve().parent.parent / "train" / "configs").glob("*.json"))
+    assert len(configs) >= 4
+    for path in configs:
+        run = load_lifter_run(path) if path.stem.startswith("lifter") else load_config(path)
+        assert run.data.holdout == ("01_14", "05_20", "08_11", "09_12"), path.name
+    assert load_lifter_run(configs[0].parent / "lifter_reversed.json").data.reverse_prob == 0.5
