@@ -235,7 +235,7 @@ def _windows(pairs: list, cfg: DataConfig, augment: bool = True) -> MotionWindow
     if not augment:
         return MotionWindows(clips, cfg.frames, position_range=cfg.position_range, residuals=residuals)
     return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range, residuals,
-                         cfg.reverse_prob)
+                         reverse_prob=cfg.reverse_prob)
 
 
 def _draw_formats(n: int, cfg: DataConfig, g: torch.Generator) -> list[str]:
