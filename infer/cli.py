@@ -17,7 +17,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--pitch", type=float, default=0.0, help="camera pitch in degrees, > 0 looks up (default level)")
     ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30)")
     ap.add_argument("--method", choices=("prior", "fit"), default="prior")
-    ap.add_argument("--steps", type=int, help="denoising steps (default: 10, with 2 hypotheses per window)")
+    ap.add_argument("--steps", type=int, help="denoising steps (default: 10)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     ap.add_argument("--checkpoint", type=Path, help="prior checkpoint (default: the shipped one)")

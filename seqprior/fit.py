@@ -66,6 +66,10 @@ class FitConfig:
     stride: int = 2                             # solve every stride-th frame (and the last), interpolate
                                                 # the rest (see the module docstring; 4 measured about as
                                                 # good for the fit, worse for fast motion in refinement)
+    coarse_iterations: int = 0                  # > 0: stage 2 first runs this many steps on every 2nd
+    coarse_lr: float = 0.05                     # keyframe (at coarse_lr), then iterations[1] on all
+                                                # (``fit_coarse_to_fine``; measured for the fit from
+                                                # scratch: hidden joints worse, so 0 there)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
 
@@ -380,6 +384,29 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
                       fps)
 
 
+def fit_coarse_to_fine(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
+                       anchor: Motion | None, anchor_weight: float | Tensor,
+                       targets: JointTargets | None = None) -> Motion:
+    """Stage 2 (``fit_all``) first on every 2nd frame of ``kp`` (B, N, K, 3) for ``cfg.coarse_iterations``
+    steps, interpolated back to all N, then on all N for ``cfg.iterations[1]`` (none: the interpolated
+    coarse result). The coarse steps cost about half as much and do what first-order steps do slowly
+    (depth over time, bone scales); the fine ones restore fast motion. Per-frame inputs (``anchor``,
+    an (B, N, 22) ``anchor_weight``, ``targets``) are taken at the same frames."""
+    if cfg.coarse_iterations <= 0:
+        return fit_all(kp, fmt, cam, cfg, fps, start, anchor, anchor_weight, targets)
+    N = kp.shape[1]
+    idx = keyframes(N, 2)
+    at = lambda m: None if m is None else motion_at(m, idx, fps / 2)  # noqa: E731
+    aw = anchor_weight[:, idx] if torch.is_tensor(anchor_weight) and anchor_weight.dim() >= 2 else anchor_weight
+    sub = None if targets is None else replace(targets, joints=targets.joints[:, idx], weight=targets.weight[:, idx])
+    coarse_cfg = replace(cfg, iterations=(cfg.iterations[0], cfg.coarse_iterations), lr=(cfg.lr[0], cfg.coarse_lr))
+    coarse = fit_all(kp[:, idx], fmt, cam, coarse_cfg, fps / 2, at(start), at(anchor), aw, sub)
+    mid = motion_from_keyframes(coarse, idx, N, fps)
+    if cfg.iterations[1] <= 0:
+        return mid
+    return fit_all(kp, fmt, cam, cfg, fps, mid, anchor, anchor_weight, targets)
+
+
 def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float,
                         generator: torch.Generator) -> Motion:
     B, T, _, _ = kp.shape
@@ -424,7 +451,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         anchor_weight = anchor_weight[:, idx]
     if targets is not None:
         targets = replace(targets, joints=targets.joints[:, idx], weight=targets.weight[:, idx])
-    gv = fit_all(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
+    gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
     gv = smooth_motion(motion_from_keyframes(gv, idx, T, fps), cfg.smooth_passes + max(1, cfg.stride) - 1)
     return place_on_ground(gv)

@@ -96,10 +96,12 @@ def lift_mirrored(lifter: Lifter, rays: Tensor, vis: Tensor) -> Tensor:
     return 0.5 * (a + b[..., list(SKELETON.mirror), :] * rays.new_tensor([-1.0, 1.0, 1.0]))
 
 
-def lifter_loss(pred: Tensor, target: Tensor) -> Tensor:
+def lifter_loss(pred: Tensor, target: Tensor, weight: Tensor | None = None) -> Tensor:
     """Mean per-joint L2 distance (metres) between root-relative joints (B, T, J, 3): the MPJPE itself,
-    which is less swayed by the few hopeless windows than a squared loss."""
-    return (pred - target).norm(dim=-1).mean()
+    which is less swayed by the few hopeless windows than a squared loss. ``weight`` (B, T, J): a
+    weighted mean instead."""
+    err = (pred - target).norm(dim=-1)                                             # (B, T, J)
+    return err.mean() if weight is None else (weight * err).sum() / weight.sum().clamp(min=1e-6)
 
 
 def load_lifter(entry: dict, where) -> Lifter:

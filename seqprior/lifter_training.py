@@ -29,6 +29,7 @@ class LifterTrainConfig:
     warmup: int = 200
     weight_decay: float = 0.01
     grad_clip: float = 1.0
+    hidden_weight: float = 1.0       # loss weight of joints whose keypoints are hidden (1 = plain MPJPE)
     stats_batches: int = 8           # batches for the 2D normalisation statistics
     val_every: int = 1000
     val_windows: int = 64
@@ -71,6 +72,15 @@ def lifter_lr(step: int, tc: LifterTrainConfig) -> float:
     warm = min(1.0, (step + 1) / max(1, tc.warmup))
     frac = min(1.0, step / max(1, tc.steps))
     return tc.lr * warm * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+def lifter_weights(batch, hidden_weight: float) -> torch.Tensor | None:
+    """Per-joint loss weights (B, T, 22): ``hidden_weight`` where a joint's keypoints are hidden, 1
+    where seen, in between as seen in part (``reconstruct.joint_visibility``); None for weight 1."""
+    if hidden_weight == 1.0:
+        return None
+    from .reconstruct import joint_visibility
+    return hidden_weight + (1 - hidden_weight) * joint_visibility(batch.vis.clamp(0, 1))
 
 
 def lifter_targets(batch) -> torch.Tensor:
@@ -154,7 +164,7 @@ class LifterTrainer:
                 for g in self.opt.param_groups:
                     g["lr"] = lifter_lr(self.step, tc)
                 b = next(stream)
-                value = lifter_loss(self.model(b.rays, b.vis), lifter_targets(b))
+                value = lifter_loss(self.model(b.rays, b.vis), lifter_targets(b), lifter_weights(b, tc.hidden_weight))
                 self.opt.zero_grad(set_to_none=True)
                 value.backward()
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)

@@ -30,21 +30,27 @@ from .windows import blend_windows, split_windows, window_starts
 
 @dataclass(frozen=True)
 class ReconstructConfig:
-    steps: int = 10                  # denoising steps when the caller gives none (with 2 hypotheses
-                                     # per window, 10 steps measured as good as 20 on held-out clips)
+    steps: int = 10                  # denoising steps when the caller gives none (8 clips, 4 s, four
+                                     # scenarios: 3, 5 and 10 steps within 1 mm of each other; the
+                                     # lifter and the refinement decide most of the result)
     overlap: float = 0.25            # fraction of a window shared with the next
     guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
     guidance_t_max: float = 0.8      # guide only below this diffusion time
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
-    refine_iters: int = 100          # refinement: steps on everything (0 = the prior's output only)
+    refine_coarse_iters: int = 80    # then steps on everything at every 2nd keyframe
+    refine_coarse_lr: float = 0.05   # (``fit.fit_coarse_to_fine``), with this Adam step,
+    refine_iters: int = 30           # then steps on everything at all keyframes (both 0 = no refinement)
+    refine_lr: float = 0.01          # with this one. Held-out, 10 segments of 4 s: as accurate as 100
+                                     # steps at all keyframes, in less time (20 fine steps: 0.3-0.9 mm worse)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
-    refine_lr: float = 0.05          # Adam step of the refinement on everything
     refine_stride: int = 2           # refine every 2nd frame, interpolate the rest (``FitConfig.stride``;
                                      # held-out clips: WA 103 -> 72 mm clean at half the cost; 4 was
                                      # cheaper still but lost fast motion: a running clip PA 77 at
                                      # every frame, 80 at every 2nd, 85 at every 4th)
-    hypotheses: int = 2              # samples per window; the one that best explains the 2D is kept
+    hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
+                                     # joints is kept (without a lifter: that best explains the 2D);
+                                     # 2 measured within 1-2 mm of 1, either way, at twice the cost
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
     lift_mix: float = 0.85           # before refinement, move the prior's seen joints this far towards the
                                      # lifter's (0 = the prior alone, 1 = the lifter's where seen)
@@ -173,6 +179,7 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     from .fit import FitConfig, fit
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
+                      coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
                       stride=cfg.refine_stride)
     anchor = cfg.refine_anchor
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
@@ -190,7 +197,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
         motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
-    if cfg.refine_iters > 0:
+    if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:
         from .fit import place_on_ground

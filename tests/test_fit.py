@@ -150,3 +150,20 @@ def test_strided_fit_returns_every_frame(T):
     if T > 1:   # interpolated frames move smoothly: no joint jumps more than 15 cm between frames
         j = out.joint_positions()
         assert (j[1:] - j[:-1]).norm(dim=-1).max() < 0.15
+
+
+@pytest.mark.parametrize("fine", [0, 20])
+def test_coarse_to_fine_refinement_improves_a_perturbed_motion(fine):
+    from dataclasses import replace
+    m = walk(T=21)
+    kp = observe(m)
+    g = torch.Generator().manual_seed(1)
+    noisy = replace(m, rot=m.rot @ axis_angle_to_matrix(0.25 * torch.randn(m.rot.shape[:-1], generator=g)))
+    before = metrics.pa_mpjpe(noisy.joint_positions()[:, LIMBS], m.joint_positions()[:, LIMBS])
+    cfg = FitConfig(iterations=(30, fine), coarse_iterations=60)
+    out = fit(kp, CAM, cfg, init=noisy, anchor_weight=0.01)
+    assert out.frames == 21 and torch.isfinite(out.joint_positions()).all()
+    after = metrics.pa_mpjpe(out.joint_positions()[:, LIMBS], m.joint_positions()[:, LIMBS])
+    assert after < 0.6 * before, (before, after)
+    one = fit(observe(walk(T=1)), CAM, cfg, init=walk(T=1), anchor_weight=0.01)   # one frame: one keyframe
+    assert one.frames == 1 and torch.isfinite(one.joint_positions()).all()

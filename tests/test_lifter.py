@@ -10,7 +10,8 @@ from seqprior.config import get_preset, with_overrides
 from seqprior.data import TrainingData
 from seqprior.fit import JointTargets, joint_target_penalty
 from seqprior.lifter import Lifter, LifterConfig, lifter_loss
-from seqprior.lifter_training import LifterRun, LifterTrainConfig, LifterTrainer, attach_lifter, lifter_targets
+from seqprior.lifter_training import (LifterRun, LifterTrainConfig, LifterTrainer, attach_lifter, lifter_targets,
+                                      lifter_weights)
 from seqprior.prior import Prior
 from seqprior.reconstruct import joint_visibility
 from seqprior.training import Trainer
@@ -89,6 +90,24 @@ def test_joint_visibility_follows_the_keypoints():
         assert jv[1, JOINT_NAMES.index(name)] == 0 and jv[0, JOINT_NAMES.index(name)] == 1
     assert jv[1, JOINT_NAMES.index("right_knee")] == 1
     assert joint_visibility(torch.zeros(2, 25)).abs().sum() == 0
+
+
+def test_hidden_joints_weigh_more_in_the_lifter_loss():
+    g = torch.Generator().manual_seed(0)
+    pred, target = torch.randn(2, 4, 22, 3, generator=g), torch.randn(2, 4, 22, 3, generator=g)
+    vis = torch.ones(2, 4, 25)
+    vis[0, :, [13, 14, 19, 20, 21]] = 0                         # left leg hidden in the first window
+    batch = type("B", (), {"vis": vis})()
+    assert lifter_weights(batch, 1.0) is None
+    w = lifter_weights(batch, 3.0)
+    from seqprior.skeleton import JOINT_NAMES
+    knee = JOINT_NAMES.index("left_knee")
+    assert w[0, :, knee].eq(3.0).all() and w[1].eq(1.0).all()
+    assert torch.allclose(lifter_loss(pred, target, torch.ones(2, 4, 22)), lifter_loss(pred, target))
+    # only the knee weighted: the loss is the knee's mean error
+    only = torch.zeros(2, 4, 22)
+    only[..., knee] = 1
+    assert torch.allclose(lifter_loss(pred, target, only), (pred - target)[..., knee, :].norm(dim=-1).mean())
 
 
 def test_joint_target_penalty_zero_at_target_and_finite_gradient():
