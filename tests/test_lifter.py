@@ -212,3 +212,18 @@ def test_mirror_averaged_lift_is_mirror_equivariant():
         plain = m(rays, vis)
     assert torch.allclose(mirrored, out[..., list(SKELETON.mirror), :] * sx, atol=1e-5)
     assert not torch.allclose(out, plain, atol=1e-4)       # the plain lifter is not symmetric by itself
+
+
+def test_several_hypotheses_keep_the_sample_closest_to_the_targets(tiny_checkpoint):
+    from seqprior.reconstruct import ReconstructConfig, observation_rays, prior_motion, target_distances
+    from test_prior import _keypoints
+    prior = Prior.load(tiny_checkpoint)
+    kp, cam = _keypoints(prior.window)                            # one window: hypothesis 0 is the 1-sample draw
+    rays, vis = observation_rays(kp.canonical().float(), cam)
+    g = torch.Generator().manual_seed(3)
+    targets = JointTargets(0.3 * torch.randn(1, prior.window, 22, 3, generator=g), torch.ones(1, prior.window, 22), 1.0)
+    dist = {}
+    for H in (1, 4):
+        x = prior_motion(prior, rays, vis, 2, 0, replace(ReconstructConfig(), hypotheses=H), targets)
+        dist[H] = float(target_distances(x, targets))
+    assert dist[4] < dist[1]
