@@ -60,9 +60,11 @@ class FitConfig:
     w_shift_vel: float = 0.01                   # refinement stage 1: per (m/s)^2 of the depth correction
     w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
-    smooth_passes: int = 1                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
-                                                # the smoothness terms leave (accel error -25 %, PA same);
-                                                # stride - 1 more after interpolating between keyframes
+    smooth_passes: int = 2                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
+                                                # the smoothness terms leave (one pass: accel error -25 %,
+                                                # PA same; a second, for the fit and the refinement alike:
+                                                # 4 s benchmark cases, accel -4 to -25 %, PA within 0.3
+                                                # mm); stride - 1 more after interpolating between keyframes
     stride: int = 2                             # solve every stride-th frame (and the last), interpolate
                                                 # the rest (see the module docstring; 4 measured about as
                                                 # good for the fit, worse for fast motion in refinement)
