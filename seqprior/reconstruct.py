@@ -38,11 +38,12 @@ class ReconstructConfig:
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
     guidance_t_max: float = 0.8      # guide only below this diffusion time
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
-    refine_coarse_iters: int = 80    # then steps on everything at every 2nd keyframe
-    refine_coarse_lr: float = 0.05   # (``fit.fit_coarse_to_fine``), with this Adam step,
-    refine_iters: int = 30           # then steps on everything at all keyframes (both 0 = no refinement)
-    refine_lr: float = 0.01          # with this one. Held-out, 10 segments of 4 s: as accurate as 100
-                                     # steps at all keyframes, in less time (20 fine steps: 0.3-0.9 mm worse)
+    refine_coarse_iters: int = 0     # > 0: first this many steps on everything at every 2nd keyframe
+    refine_coarse_lr: float = 0.05   # (``fit.fit_coarse_to_fine``) with this Adam step, then
+    refine_iters: int = 100          # steps on everything at all keyframes (both 0 = no refinement)
+    refine_lr: float = 0.05          # with this one. Faster: coarse 80 + 30 at lr 0.01 (the CLI on 40 s:
+                                     # 0.64 instead of 0.8 x the fit's time; held-out clips as accurate,
+                                     # trained-on and synthetic 1-3 mm PA worse, frames missing WA worse)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_stride: int = 2           # refine every 2nd frame, interpolate the rest (``FitConfig.stride``;
                                      # held-out clips: WA 103 -> 72 mm clean at half the cost; 4 was

@@ -48,3 +48,4 @@ def test_shipped_training_configs_load():
         run = load_lifter_run(path) if path.stem.startswith("lifter") else load_config(path)
         assert run.data.holdout == ("01_14", "05_20", "08_11", "09_12"), path.name
     assert load_lifter_run(configs[0].parent / "lifter_reversed.json").data.reverse_prob == 0.5
+    assert load_lifter_run(configs[0].parent / "lifter_hidden_w3.json").train.hidden_weight == 3.0
