@@ -41,9 +41,9 @@ class ReconstructConfig:
     refine_coarse_iters: int = 0     # > 0: first this many steps on everything at every 2nd keyframe
     refine_coarse_lr: float = 0.05   # (``fit.fit_coarse_to_fine``) with this Adam step, then
     refine_iters: int = 100          # steps on everything at all keyframes (both 0 = no refinement)
-    refine_lr: float = 0.05          # with this one. Faster: coarse 80 + 30 at lr 0.01 (the CLI on 40 s:
-                                     # 0.64 instead of 0.8 x the fit's time; held-out clips as accurate,
-                                     # trained-on and synthetic 1-3 mm PA worse, frames missing WA worse)
+    refine_lr: float = 0.05          # with this one. Faster: coarse 80 + 30 at lr 0.01 (refining a 40 s
+                                     # clip 1.2 instead of 2 s; held-out clips as accurate, trained-on and
+                                     # synthetic 0.5-3 mm PA worse, frames missing WA worse)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_stride: int = 2           # refine every 2nd frame, interpolate the rest (``FitConfig.stride``;
                                      # held-out clips: WA 103 -> 72 mm clean at half the cost; 4 was
