@@ -386,6 +386,17 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
                       fps)
 
 
+def _per_frame_at(anchor_weight: float | Tensor, targets: JointTargets | None,
+                  idx: Tensor) -> tuple[float | Tensor, JointTargets | None]:
+    """The frames ``idx`` (N,) of the per-frame inputs of ``fit_all``: a (B, T, 22) anchor weight (a
+    number stays as it is) and the targets' joints and weights."""
+    if torch.is_tensor(anchor_weight) and anchor_weight.dim() >= 2:
+        anchor_weight = anchor_weight[:, idx]
+    if targets is not None:
+        targets = replace(targets, joints=targets.joints[:, idx], weight=targets.weight[:, idx])
+    return anchor_weight, targets
+
+
 def fit_coarse_to_fine(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
                        anchor: Motion | None, anchor_weight: float | Tensor,
                        targets: JointTargets | None = None) -> Motion:
@@ -399,8 +410,7 @@ def fit_coarse_to_fine(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitCon
     N = kp.shape[1]
     idx = keyframes(N, 2)
     at = lambda m: None if m is None else motion_at(m, idx, fps / 2)  # noqa: E731
-    aw = anchor_weight[:, idx] if torch.is_tensor(anchor_weight) and anchor_weight.dim() >= 2 else anchor_weight
-    sub = None if targets is None else replace(targets, joints=targets.joints[:, idx], weight=targets.weight[:, idx])
+    aw, sub = _per_frame_at(anchor_weight, targets, idx)
     coarse_cfg = replace(cfg, iterations=(cfg.iterations[0], cfg.coarse_iterations), lr=(cfg.lr[0], cfg.coarse_lr))
     coarse = fit_all(kp[:, idx], fmt, cam, coarse_cfg, fps / 2, at(start), at(anchor), aw, sub)
     mid = motion_from_keyframes(coarse, idx, N, fps)
@@ -449,10 +459,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         shift, scales = fit_offset(obs, fmt, cam, cfg, init)
         start = replace(init, root_pos=init.root_pos + shift, scales=scales)
         anchor = start
-    if torch.is_tensor(anchor_weight) and anchor_weight.dim() >= 2:
-        anchor_weight = anchor_weight[:, idx]
-    if targets is not None:
-        targets = replace(targets, joints=targets.joints[:, idx], weight=targets.weight[:, idx])
+    anchor_weight, targets = _per_frame_at(anchor_weight, targets, idx)
     gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
     gv = smooth_motion(motion_from_keyframes(gv, idx, T, fps), cfg.smooth_passes + max(1, cfg.stride) - 1)
