@@ -10,7 +10,9 @@ to an initial motion (``init``: e.g. a prior's reconstruction, refined by the sa
 Stage 1 fits the root position and orientation per frame from the torso keypoints, starting from
 four facing directions (towards, away, both sides) and keeping per frame the best; stage 2 fits
 everything with the temporal terms, which also fill the frames without detection. Both stages run on
-keyframes (every ``stride``-th frame and the last); the frames between are interpolated and smoothed.
+keyframes (every ``stride``-th frame and the last); the frames between are interpolated and smoothed
+(refining an ``init`` with ``keep_detail``, the keyframes' changes are interpolated instead and applied
+to the init's every frame).
 What first-order steps fix slowly (the depth over time, bone scales, facing) varies slowly in time, so
 at stride 2 the same iterations converge further at half the cost (held-out clips, 4 s: PA 101 -> 81
 mm, WA 148 -> 116 mm; the refinement of a prior's motion at stride 2: WA 103 -> 72 mm clean).
@@ -26,7 +28,8 @@ from torch import Tensor
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
 from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
-from .motion import ROTATIONS, Motion, keyframes, motion_at, motion_from_keyframes, smooth_motion
+from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, motion_at, motion_from_keyframes,
+                     smooth_motion)
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
@@ -74,6 +77,9 @@ class FitConfig:
                                                 # scratch: hidden joints worse, so 0 there)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
+    keep_detail: bool = False                   # with an init: the keyframes' changes are spread onto
+                                                # the init's every frame (``correction_from_keyframes``)
+                                                # instead of interpolating the keyframes themselves
 
 
 # ------------------------------------------------------------------------------------ fixed tables
@@ -324,14 +330,19 @@ def floor_penalty(joints: Tensor, ground: Tensor, clearance: Tensor, tau: float)
 def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales: Tensor, ground: Tensor,
                   fps: float) -> Tensor:
     """Every stage-2 term but the data and the anchor. pos (B, T, 22, 3), local (B, T, 22, 3, 3),
-    r6 (B, T, 22, 6), scales (B, 4), ground (B,) -> scalar."""
-    vel, acc = smoothness(pos, fps)
-    rot_smooth = (r6[:, 1:] - r6[:, :-1]).square().sum((-1, -2)).mean().nan_to_num()
-    return (cfg.w_vel * vel + cfg.w_acc * acc + cfg.w_rot_smooth * rot_smooth
-            + cfg.w_pose * pose_penalty(local, neutral_pose(local.dtype)) + cfg.w_limits * hinge_penalty(local)
-            + cfg.w_scale * torch.log(scales[:, 1:]).square().sum(-1).mean()
-            + cfg.w_upright * (1 - local[:, :, 0, 1, 1]).mean()
-            + cfg.w_floor * floor_penalty(pos, ground, foot_clearance(scales), cfg.floor_tau))
+    r6 (B, T, 22, 6), scales (B, 4), ground (B,) -> scalar. Terms weighted 0 are not computed (the
+    refinement turns the pose terms off: its anchor to the prior's poses stands in for them)."""
+    total = pos.new_zeros(())
+    if cfg.w_vel or cfg.w_acc:
+        vel, acc = smoothness(pos, fps)
+        total = cfg.w_vel * vel + cfg.w_acc * acc
+    terms = ((cfg.w_rot_smooth, lambda: (r6[:, 1:] - r6[:, :-1]).square().sum((-1, -2)).mean().nan_to_num()),
+             (cfg.w_pose, lambda: pose_penalty(local, neutral_pose(local.dtype))),
+             (cfg.w_limits, lambda: hinge_penalty(local)),
+             (cfg.w_scale, lambda: torch.log(scales[:, 1:]).square().sum(-1).mean()),
+             (cfg.w_upright, lambda: (1 - local[:, :, 0, 1, 1]).mean()),
+             (cfg.w_floor, lambda: floor_penalty(pos, ground, foot_clearance(scales), cfg.floor_tau)))
+    return sum((w * term() for w, term in terms if w), total)
 
 
 @dataclass(frozen=True)
@@ -462,7 +473,11 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     anchor_weight, targets = _per_frame_at(anchor_weight, targets, idx)
     gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
-    gv = smooth_motion(motion_from_keyframes(gv, idx, T, fps), cfg.smooth_passes + max(1, cfg.stride) - 1)
+    if init is not None and cfg.keep_detail:   # ... of the changes only: the init's own detail stays
+        gv = smooth_motion(correction_from_keyframes(replace(d, fps=fps), gv, idx, max(1, cfg.stride) - 1),
+                           cfg.smooth_passes)
+    else:
+        gv = smooth_motion(motion_from_keyframes(gv, idx, T, fps), cfg.smooth_passes + max(1, cfg.stride) - 1)
     return place_on_ground(gv)
 
 

@@ -7,8 +7,9 @@ hypotheses per window, the one closest to the lifter's joints where they are see
 kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
 infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
 through them -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
-here, on every 2nd frame, the rest interpolated) anchored to those poses -> ground from foot contacts ->
-world frame, ground at y = 0. Without a lifter, hidden joints and empty frames come from the prior alone.
+here, on every 4th frame, its changes spread to the frames between) anchored to those poses -> ground
+from foot contacts -> world frame, ground at y = 0. Without a lifter, hidden joints and empty frames
+come from the prior alone.
 """
 from __future__ import annotations
 
@@ -44,11 +45,19 @@ class ReconstructConfig:
     refine_lr: float = 0.05          # with this one. Faster: coarse 80 + 30 at lr 0.01 (refining a 40 s
                                      # clip 1.2 instead of 2 s; held-out clips as accurate, trained-on and
                                      # synthetic 0.5-3 mm PA worse, frames missing WA worse)
+    refine_pose_terms: bool = False  # the fit's hand-made pose terms (neutral pose, hinge limits, rotation
+                                     # smoothness, upright pelvis) in the refinement too; off, the anchor to
+                                     # the prior's poses stands in for them (12 held-out segments, 4 s: all
+                                     # within 0.6 mm PA, WA 67.5 -> 66.8 clean; 20 % fewer operations a step)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
-    refine_stride: int = 2           # refine every 2nd frame, interpolate the rest (``FitConfig.stride``;
-                                     # held-out clips: WA 103 -> 72 mm clean at half the cost; 4 was
-                                     # cheaper still but lost fast motion: a running clip PA 77 at
-                                     # every frame, 80 at every 2nd, 85 at every 4th)
+    refine_stride: int = 4           # refine every 4th frame (``FitConfig.stride``) and, with
+    refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of
+                                     # the prior's motion (``FitConfig.keep_detail``), its own motion
+                                     # between keyframes kept. Interpolating the keyframes themselves lost
+                                     # fast motion at 4 (a running clip PA 77 at every frame, 80 at every
+                                     # 2nd, 85 at every 4th); corrections at 4 measured as accurate as
+                                     # keyframes at 2 (12 held-out segments, 4 s: hidden joints 104.5 ->
+                                     # 102.4 mm, PA within 0.8) and refine 40 s in 1.1 instead of 1.6 s
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
                                      # joints is kept (without a lifter: that best explains the 2D);
                                      # 2 measured within 1-2 mm of 1, either way, at twice the cost
@@ -181,7 +190,9 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
-                      stride=cfg.refine_stride)
+                      stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail)
+    if not cfg.refine_pose_terms:
+        fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
     anchor = cfg.refine_anchor
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
 
@@ -198,7 +209,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
         motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
-    if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
+    if cfg.refine_root_iters > 0 or cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:
         from .fit import place_on_ground

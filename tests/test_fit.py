@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -8,7 +9,8 @@ from seqprior.camera import Camera
 from seqprior.fit import FitConfig, fit, group_chains, hinge_penalty, neutral_pose
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
-from seqprior.motion import Motion, interpolate_frames, keyframes, motion_at, motion_from_keyframes
+from seqprior.motion import (Motion, correction_from_keyframes, interpolate_frames, keyframes, motion_at,
+                             motion_from_keyframes)
 from seqprior.rotations import axis_angle_to_matrix, axis_rotation, yaw_matrix
 from seqprior.skeleton import JOINT_NAMES
 
@@ -125,6 +127,26 @@ def test_motion_keyframes_round_trip():
     R = up.rot.double()
     assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-5)
     assert (up.rot - m.rot).abs().max() < 0.05
+
+
+def test_keyframe_corrections_keep_the_detail_between_keyframes():
+    g = torch.Generator().manual_seed(1)
+    B, T = 2, 11
+    base = Motion(torch.randn(B, T, 3, generator=g, dtype=torch.float64),
+                  axis_angle_to_matrix(torch.randn(B, T, 22, 3, generator=g, dtype=torch.float64)),
+                  torch.zeros(B, T, 4, dtype=torch.float64), torch.ones(B, 4, dtype=torch.float64), 30.0)
+    idx = keyframes(T, 4)
+    same = correction_from_keyframes(base, motion_at(base, idx, 7.5), idx)     # no change: base as it was
+    assert torch.allclose(same.rot, base.rot, atol=1e-10) and torch.allclose(same.root_pos, base.root_pos)
+    # one rigid change of every keyframe (a turn of every joint, a shift, new scales) reaches every frame
+    dR = axis_angle_to_matrix(torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64))
+    fitted = replace(motion_at(base, idx, 7.5), root_pos=base.root_pos[:, idx] + torch.tensor([0.1, 0.0, -0.4]),
+                     rot=dR @ base.rot[:, idx], scales=torch.full((B, 4), 1.1, dtype=torch.float64))
+    out = correction_from_keyframes(base, fitted, idx)
+    assert out.frames == T and torch.equal(out.scales, fitted.scales)
+    assert torch.allclose(out.rot, dR @ base.rot, atol=1e-10)
+    assert torch.allclose(out.root_pos, base.root_pos + torch.tensor([0.1, 0.0, -0.4], dtype=torch.float64))
+    assert torch.allclose(out.rot[:, idx], fitted.rot, atol=1e-10)              # exact at the keyframes
 
 
 def test_markers_are_affine_in_the_bone_scales():
