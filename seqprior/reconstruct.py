@@ -7,7 +7,7 @@ hypotheses per window, the one closest to the lifter's joints where they are see
 kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
 infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
 through them -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
-here, on every 4th frame, its changes spread to the frames between) anchored to those poses -> ground
+here, on every 2nd frame, its changes spread to the frames between) anchored to those poses -> ground
 from foot contacts -> world frame, ground at y = 0. Without a lifter, hidden joints and empty frames
 come from the prior alone.
 """
@@ -47,17 +47,19 @@ class ReconstructConfig:
                                      # synthetic 0.5-3 mm PA worse, frames missing WA worse)
     refine_pose_terms: bool = False  # the fit's hand-made pose terms (neutral pose, hinge limits, rotation
                                      # smoothness, upright pelvis) in the refinement too; off, the anchor to
-                                     # the prior's poses stands in for them (12 held-out segments, 4 s: all
-                                     # within 0.6 mm PA, WA 67.5 -> 66.8 clean; 20 % fewer operations a step)
+                                     # the prior's poses stands in for them (12 held-out segments, 4 s, at
+                                     # every 4th frame: PA within 0.6 mm, WA 67.5 -> 66.8 clean; with the
+                                     # corrections at every 2nd, against the previous default: PA 41.4 ->
+                                     # 41.2, WA 69.1 -> 67.7; hidden joints 104.5 -> 104.4; 8 % faster)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
-    refine_stride: int = 4           # refine every 4th frame (``FitConfig.stride``) and, with
+    refine_stride: int = 2           # refine every 2nd frame (``FitConfig.stride``) and, with
     refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of
                                      # the prior's motion (``FitConfig.keep_detail``), its own motion
-                                     # between keyframes kept. Interpolating the keyframes themselves lost
-                                     # fast motion at 4 (a running clip PA 77 at every frame, 80 at every
-                                     # 2nd, 85 at every 4th); corrections at 4 measured as accurate as
-                                     # keyframes at 2 (12 held-out segments, 4 s: hidden joints 104.5 ->
-                                     # 102.4 mm, PA within 0.8) and refine 40 s in 1.1 instead of 1.6 s
+                                     # between keyframes kept (interpolating the keyframes themselves lost
+                                     # fast motion at 4: a running clip PA 77 at every frame, 80 at every
+                                     # 2nd, 85 at every 4th). Corrections at every 3rd or 4th frame were
+                                     # as accurate on average and 0.3 / 0.5 s faster on 40 s, but some
+                                     # clips' WA 10-20 mm worse (README, Benchmark)
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
                                      # joints is kept (without a lifter: that best explains the 2D);
                                      # 2 measured within 1-2 mm of 1, either way, at twice the cost
