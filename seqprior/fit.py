@@ -473,11 +473,11 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     anchor_weight, targets = _per_frame_at(anchor_weight, targets, idx)
     gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
-    if init is not None and cfg.keep_detail:   # ... of the changes only: the init's own detail stays
-        gv = smooth_motion(correction_from_keyframes(replace(d, fps=fps), gv, idx, max(1, cfg.stride) - 1),
-                           cfg.smooth_passes)
+    if init is not None and cfg.keep_detail:
+        gv = correction_from_keyframes(replace(d, fps=fps), gv, idx)
     else:
-        gv = smooth_motion(motion_from_keyframes(gv, idx, T, fps), cfg.smooth_passes + max(1, cfg.stride) - 1)
+        gv = motion_from_keyframes(gv, idx, T, fps)
+    gv = smooth_motion(gv, cfg.smooth_passes + max(1, cfg.stride) - 1)
     return place_on_ground(gv)
 
 

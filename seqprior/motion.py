@@ -165,17 +165,15 @@ def motion_from_keyframes(motion: Motion, idx: Tensor, T: int, fps: float) -> Mo
                    contacts=interpolate_frames(motion.contacts, idx, T), fps=fps)
 
 
-def correction_from_keyframes(base: Motion, fitted: Motion, idx: Tensor, passes: int = 0) -> Motion:
+def correction_from_keyframes(base: Motion, fitted: Motion, idx: Tensor) -> Motion:
     """``base`` (every frame) changed as ``fitted`` (``base`` at frames ``idx`` (N,), then refined) changed
     it: the keyframes' root offsets and local rotation changes (dR = R_fitted R_base^T, column vectors,
     interpolated in 6D) spread to the frames between, so ``base``'s own motion between keyframes is kept;
-    bone scales from ``fitted``. Exact at the keyframes unless ``passes`` > 0: that many passes of
-    ``smooth_in_time`` over the changes take out the kinks of the linear interpolation."""
+    bone scales from ``fitted``. Exact at the keyframes."""
     T = base.frames
     d_root = interpolate_frames(fitted.root_pos - base.root_pos[:, idx], idx, T)          # (B, T, 3)
     d_rot = fitted.rot @ base.rot[:, idx].transpose(-1, -2)                              # (B, N, 22, 3, 3)
-    d_rot = interpolate_frames(matrix_to_rot6d(d_rot), idx, T)                           # (B, T, 22, 6)
-    d_root, d_rot = smooth_in_time(d_root, passes), rot6d_to_matrix(smooth_in_time(d_rot, passes))
+    d_rot = rot6d_to_matrix(interpolate_frames(matrix_to_rot6d(d_rot), idx, T))          # (B, T, 22, 3, 3)
     return replace(base, root_pos=base.root_pos + d_root, rot=d_rot @ base.rot, scales=fitted.scales)
 
 

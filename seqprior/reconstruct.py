@@ -47,10 +47,9 @@ class ReconstructConfig:
                                      # synthetic 0.5-3 mm PA worse, frames missing WA worse)
     refine_pose_terms: bool = False  # the fit's hand-made pose terms (neutral pose, hinge limits, rotation
                                      # smoothness, upright pelvis) in the refinement too; off, the anchor to
-                                     # the prior's poses stands in for them (12 held-out segments, 4 s, at
-                                     # every 4th frame: PA within 0.6 mm, WA 67.5 -> 66.8 clean; with the
-                                     # corrections at every 2nd, against the previous default: PA 41.4 ->
-                                     # 41.2, WA 69.1 -> 67.7; hidden joints 104.5 -> 104.4; 8 % faster)
+                                     # the prior's poses stands in for them (12 held-out segments, 4 s,
+                                     # refined at every 4th frame: PA within 0.6 mm, WA 67.5 -> 66.8 clean;
+                                     # reconstructing the 40 s clip 0.1 s faster)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_stride: int = 2           # refine every 2nd frame (``FitConfig.stride``) and, with
     refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of

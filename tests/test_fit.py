@@ -147,8 +147,6 @@ def test_keyframe_corrections_keep_the_detail_between_keyframes():
     assert torch.allclose(out.rot, dR @ base.rot, atol=1e-10)
     assert torch.allclose(out.root_pos, base.root_pos + torch.tensor([0.1, 0.0, -0.4], dtype=torch.float64))
     assert torch.allclose(out.rot[:, idx], fitted.rot, atol=1e-10)              # exact at the keyframes
-    smoothed = correction_from_keyframes(base, fitted, idx, passes=3)           # a constant change stays
-    assert torch.allclose(smoothed.rot, out.rot, atol=1e-10) and torch.allclose(smoothed.root_pos, out.root_pos)
 
 
 def test_markers_are_affine_in_the_bone_scales():
