@@ -51,8 +51,11 @@ class FitConfig:
     iterations: tuple[int, int] = (200, 200)    # stage 1 (root, cheap: no FK over time), stage 2 (everything)
     lr: tuple[float, float] = (0.05, 0.04)
     sigma_px: float = 40.0                      # Geman-McClure scale of the reprojection residual
-    w_vel: float = 1e-5                         # per (m/s)^2 of joint velocity
-    w_acc: float = 2e-6                         # per (m/s^2)^2 of joint acceleration
+    w_vel: float = 2e-5                         # per (m/s)^2 of joint velocity
+    w_acc: float = 4e-6                         # per (m/s^2)^2 of joint acceleration (both twice the
+                                                # earlier 1e-5 / 2e-6: 12 held-out 4 s segments, hidden
+                                                # joints 176.1 -> 162.1 mm, PA 0.1-2.1 lower; 4x: hidden
+                                                # 158.3 but clean WA 127.0 -> 131.6, 8x: clean PA 90)
     w_rot_smooth: float = 1e-3                  # per squared 6D change of a rotation per frame
     w_pose: float = 2e-3                        # squared distance of local rotations to the neutral pose
     w_limits: float = 0.1                       # hinge joints: off-axis rotation and over-extension

@@ -50,6 +50,10 @@ class ReconstructConfig:
                                      # the prior's poses stands in for them (12 held-out segments, 4 s,
                                      # refined at every 4th frame: PA within 0.6 mm, WA 67.5 -> 66.8 clean;
                                      # reconstructing the 40 s clip 0.1 s faster)
+    refine_smoothness: float = 2.0   # the refinement's velocity and acceleration weights, times the fit's
+                                     # (12 held-out segments, 4 s, against the fit's earlier weights: 2x
+                                     # of those WA 67.8 -> 67.0 clean, 4x (this) 65.8, 8x 64.9 but 100.7
+                                     # with the legs hidden; accel error 7.62 -> 7.28 -> 6.95 -> 6.66)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_stride: int = 2           # refine every 2nd frame (``FitConfig.stride``) and, with
     refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of
@@ -191,7 +195,8 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
-                      stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail)
+                      stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail,
+                      w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
     anchor = cfg.refine_anchor
