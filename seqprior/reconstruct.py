@@ -215,7 +215,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
         motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
-    if cfg.refine_root_iters > 0 or cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
+    if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:
         from .fit import place_on_ground
