@@ -143,14 +143,16 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
     dist = []
     for w in (0.0, 200.0):
-        cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40, refine_stride=1)
+        # with the pose terms, as when the bound was set: without them the unpulled result starts closer to
+        # the random lifter's joints (0.306 vs 0.329 m) and the pulled one ends the same (0.260)
+        cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40, refine_pose_terms=True)
         out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
         assert torch.isfinite(out.joint_positions()).all()
         j = out.fk()[0].detach()
         # compare in the gravity view (world differs by a vertical shift only): root-relative joints
         d = ((j - j[..., :1, :]) - targets.joints).norm(dim=-1)[0, [0, 1, 2, 3, 4, 6, 7, 8, 9]]
         dist.append(float(d.mean()))
-    assert dist[1] < 0.9 * dist[0]       # the random lifter's joints do not fit the bones: ~15 % closer
+    assert dist[1] < 0.8 * dist[0]
     again = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
     assert torch.equal(again.joint_positions(), out.joint_positions())
 
