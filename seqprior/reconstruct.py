@@ -61,8 +61,8 @@ class ReconstructConfig:
                                      # between keyframes kept (interpolating the keyframes themselves lost
                                      # fast motion at 4: a running clip PA 77 at every frame, 80 at every
                                      # 2nd, 85 at every 4th). Corrections at every 3rd or 4th frame were
-                                     # as accurate on average and 0.3 / 0.5 s faster on 40 s, but some
-                                     # clips' WA 10-20 mm worse (README, Benchmark)
+                                     # as accurate on average and refined 40 s 0.2-0.3 / 0.5 s faster, but
+                                     # some clips' WA 10-40 mm worse (README, Benchmark)
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
                                      # joints is kept (without a lifter: that best explains the 2D);
                                      # 2 measured within 1-2 mm of 1, either way, at twice the cost
