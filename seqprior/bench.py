@@ -92,28 +92,31 @@ def _split_gt(gv: Tensor, sizes: list[int]) -> list[Tensor]:
     return list(torch.split(gv, sizes, dim=1))
 
 
-def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator) -> Clip:
-    """A BVH clip resampled to 30 fps (nearest frames), at most ``max_seconds`` from its middle."""
+def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS) -> Clip:
+    """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle."""
     clip = read_bvh(path)
     pos, glob = bvh_forward_kinematics(clip)
-    n = int(round(clip.frames / clip.fps * FPS))
-    keep = min(n, int(round(max_seconds * FPS)))
-    t = (torch.arange(keep) + (n - keep) // 2) / FPS
+    n = int(round(clip.frames / clip.fps * fps))
+    keep = min(n, int(round(max_seconds * fps)))
+    t = (torch.arange(keep) + (n - keep) // 2) / fps
     idx = (t * clip.fps).round().long().clamp(max=clip.frames - 1)
     pos, glob = pos[idx], glob[idx]
     parts = [source_keypoints(pos, clip.names, FORMAT, glob), source_limb_joints(pos, clip.names),
              source_feet(pos, clip.names)]
     gv, cam, ground = place_camera(torch.cat(parts, 1), gen)
     markers, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
-    return Clip(path.stem, markers, limbs, feet, cam, ground)
+    return Clip(path.stem, markers, limbs, feet, cam, ground, fps)
 
 
-def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator) -> list[Clip]:
-    """Held-out procedural clips (``seqprior.synthetic``; generator seeded in the validation stream)."""
+def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS) -> list[Clip]:
+    """Held-out procedural clips (``seqprior.synthetic``; generator seeded in the validation stream),
+    made at 30 fps and resampled to ``fps``."""
     from .data import VALIDATION_SEED_OFFSET
+    from .motion import resample_motion
     from .synthetic import SyntheticConfig, generate
     g = torch.Generator().manual_seed(VALIDATION_SEED_OFFSET + 77_000 + seed)
     motion = generate(n, SyntheticConfig(frames=int(round(seconds * FPS)), fps=FPS), g)[0]
+    motion = motion if fps == FPS else resample_motion(motion, fps)
     pos, glob = motion.fk()
     markers = marker_positions(pos, glob, load_format(FORMAT), motion.scales[:, :1].expand(-1, pos.shape[1]))
     out = []
@@ -121,7 +124,7 @@ def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator) -> 
         parts = [markers[i], pos[i][:, LIMB_IDS], pos[i][:, CONTACT_JOINTS]]
         gv, cam, ground = place_camera(torch.cat(parts, 1).detach(), gen)
         m, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
-        out.append(Clip(f"synthetic_{seed}_{i}", m, limbs, feet, cam, ground))
+        out.append(Clip(f"synthetic_{seed}_{i}", m, limbs, feet, cam, ground, fps))
     return out
 
 
@@ -319,7 +322,7 @@ def write_plots(out: Path, summary: list[dict], scaling: list[dict]) -> None:
 # ------------------------------------------------------------------------------------------- main
 
 def build_clips(args, gen: torch.Generator) -> list[Clip]:
-    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen) if args.synthetic else []
+    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps) if args.synthetic else []
     files = sorted(Path(args.bvh).glob("*.bvh")) if Path(args.bvh).is_dir() else []
     if not files:
         print(f"bench: no .bvh files in {args.bvh}", file=sys.stderr)
@@ -329,7 +332,7 @@ def build_clips(args, gen: torch.Generator) -> list[Clip]:
     for f in files[:2] if args.quick else files:
         print(f"bench: loading {f.name}", flush=True)
         try:
-            clips.append(bvh_clip(f, args.max_seconds, gen))
+            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps))
         except (BVHError, ValueError) as e:
             print(f"bench: skipping {f.name}: {e}", file=sys.stderr)
     return clips
@@ -348,6 +351,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--bvh", default=str(DEFAULT_BVH), help="folder of BVH clips (default ../shared/data/cmu)")
     ap.add_argument("--clips", default="", help="comma-separated substrings of clip names to keep")
     ap.add_argument("--max-seconds", type=float, default=10.0, help="seconds per clip, from its middle")
+    ap.add_argument("--fps", type=float, default=FPS, help="frame rate the clips are made at (default 30)")
     ap.add_argument("--synthetic", type=int, default=None, help="held-out synthetic clips (default 4, 0 in --quick)")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--methods", default="prior,fit", help="which of prior, fit to run")
@@ -359,6 +363,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--quick", action="store_true", help="smoke test: 2 clips, clean only, no scaling")
     args = ap.parse_args(argv)
+    if not args.fps > 0:
+        ap.error(f"--fps must be positive, got {args.fps}")
     if args.quick:
         args.scenarios, args.scaling, args.steps_list = "clean", "", ""
         args.synthetic = 0 if args.synthetic is None else args.synthetic

@@ -28,8 +28,9 @@ from torch import Tensor
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
 from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
+from .keypoints import resample_keypoints
 from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, motion_at, motion_from_keyframes,
-                     smooth_motion)
+                     resample_motion, resample_time, smooth_motion, source_positions)
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
@@ -83,6 +84,9 @@ class FitConfig:
     keep_detail: bool = False                   # with an init: the keyframes' changes are spread onto
                                                 # the init's every frame (``correction_from_keyframes``)
                                                 # instead of interpolating the keyframes themselves
+    fps: float | None = 30.0                    # solve at this frame rate, the input resampled to it and
+                                                # the result back (the stride, smoothing and weights were
+                                                # tuned at 30 fps); None: at the input's
 
 
 # ------------------------------------------------------------------------------------ fixed tables
@@ -456,10 +460,12 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     the keyframes of ``cfg.stride``; the frames between are interpolated and smoothed.
     Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
+    fps = float(kp.fps or 30.0)
+    if cfg.fps and kp.frames > 1 and abs(fps - cfg.fps) > 1e-3 * cfg.fps:
+        return _fit_at_rate(kp, cam, cfg, init, anchor_weight, generator, targets)
     fmt = load_format(kp.format)
     if cfg.calibrated_markers:
         fmt = calibrated(fmt)
-    fps = float(kp.fps or 30.0)
     T = kp.frames
     idx = keyframes(T, cfg.stride)
     fps_k = fps / max(1, cfg.stride)
@@ -482,6 +488,21 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         gv = motion_from_keyframes(gv, idx, T, fps)
     gv = smooth_motion(gv, cfg.smooth_passes + max(1, cfg.stride) - 1)
     return place_on_ground(gv)
+
+
+def _fit_at_rate(kp, cam: Camera, cfg: FitConfig, init: Motion | None, anchor_weight: float | Tensor,
+                 generator: torch.Generator, targets: JointTargets | None) -> Motion:
+    """``fit`` at ``cfg.fps``: the keypoints and every per-frame input (``init`` at the keypoints' frames,
+    an (B, T, 22) anchor weight, the targets) resampled to it, the result resampled back."""
+    fps = float(kp.fps or 30.0)
+    pos = source_positions(kp.frames, fps, cfg.fps)
+    if torch.is_tensor(anchor_weight) and anchor_weight.dim() >= 2:
+        anchor_weight = resample_time(anchor_weight, pos)
+    if targets is not None:
+        targets = replace(targets, joints=resample_time(targets.joints, pos), weight=resample_time(targets.weight, pos))
+    work_init = None if init is None else resample_motion(replace(init, fps=fps), cfg.fps, len(pos))
+    work = fit(resample_keypoints(kp, cfg.fps), cam, cfg, work_init, anchor_weight, generator, targets)
+    return resample_motion(work, fps, kp.frames)
 
 
 def place_on_ground(gv: Motion) -> Motion:

@@ -57,6 +57,22 @@ class Keypoints:
         return to_canonical(self.data, load_format(self.format))
 
 
+def resample_keypoints(kp: Keypoints, fps: float) -> Keypoints:
+    """The same tracks at another frame rate, covering the whole clip (``motion.source_positions``).
+    A keypoint seen in both neighbouring input frames is interpolated linearly (position and
+    confidence); one seen in only one of them is taken from it where that is the nearer frame, else it
+    is missing (no keypoint is invented across a gap)."""
+    from .motion import bracket, source_positions
+    P, T, K, _ = kp.data.shape
+    lo, hi, w = bracket(source_positions(T, float(kp.fps or fps), fps), T)
+    a, b = kp.data[:, lo], kp.data[:, hi]                                       # (P, N, K, 3)
+    wt = w.to(kp.data.dtype).reshape(1, -1, 1, 1)
+    near = torch.where(wt < 0.5, a, b)
+    both = (a[..., 2:] > 0) & (b[..., 2:] > 0)
+    data = torch.where(both, a * (1 - wt) + b * wt, torch.where(near[..., 2:] > 0, near, torch.zeros_like(near)))
+    return Keypoints(data, kp.format, fps, kp.width, kp.height, kp.source)
+
+
 @dataclass(frozen=True)
 class TrackConfig:
     max_gap: int = 15            # frames a person may vanish and still continue its track

@@ -7,6 +7,7 @@ projected on the ground); contacts are in [0, 1] for left_ankle, left_foot, righ
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import torch
@@ -149,6 +150,38 @@ def interpolate_frames(x: Tensor, idx: Tensor, T: int) -> Tensor:
     w = ((t - idx[lo]).to(x.dtype) / (idx[hi] - idx[lo]).clamp(min=1).to(x.dtype)).clamp(0, 1)
     w = w.reshape(1, T, *([1] * (x.dim() - 2)))
     return x[:, lo] * (1 - w) + x[:, hi] * w
+
+
+def source_positions(frames: int, src_fps: float, fps: float, count: int | None = None) -> Tensor:
+    """Where the frames of a clip at ``fps`` fall among its ``frames`` frames at ``src_fps``: (N,)
+    fractional source frame indices (float64, clamped to the last frame), frame 0 on frame 0. N is
+    ``count``, else as many as cover the whole clip (the last may lie up to one frame past its end)."""
+    n = count if count is not None else int(math.ceil((frames - 1) * fps / src_fps - 1e-6)) + 1
+    return (torch.arange(max(1, n), dtype=torch.float64) * (src_fps / fps)).clamp(max=frames - 1)
+
+
+def bracket(pos: Tensor, frames: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Fractional frame positions (N,) -> the frames either side (N,) long and the weight (N,) of the
+    later one (float64)."""
+    lo = pos.floor().long().clamp(0, frames - 1)
+    return lo, (lo + 1).clamp(max=frames - 1), pos - lo
+
+
+def resample_time(x: Tensor, pos: Tensor) -> Tensor:
+    """x (B, T, ...) linearly at fractional frame positions pos (N,) -> (B, N, ...)."""
+    lo, hi, w = bracket(pos, x.shape[1])
+    w = w.to(x.dtype).reshape(1, -1, *([1] * (x.dim() - 2)))
+    return x[:, lo] * (1 - w) + x[:, hi] * w
+
+
+def resample_motion(motion: Motion, fps: float, frames: int | None = None) -> Motion:
+    """The same motion at another frame rate (``frames`` frames, else as many as cover it): root
+    positions and contacts linearly, rotations through their 6D (re-orthonormalised: close to slerp
+    between neighbouring frames). Batch-first Motion in, same out."""
+    pos = source_positions(motion.frames, motion.fps, fps, frames)
+    return replace(motion, root_pos=resample_time(motion.root_pos, pos),
+                   rot=rot6d_to_matrix(resample_time(matrix_to_rot6d(motion.rot), pos)),
+                   contacts=resample_time(motion.contacts, pos), fps=fps)
 
 
 def motion_at(motion: Motion, idx: Tensor, fps: float) -> Motion:

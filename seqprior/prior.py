@@ -1,6 +1,7 @@
 """The user-facing prior: load a checkpoint, sample, inpaint, reconstruct from 2D keypoints."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -13,7 +14,8 @@ from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainti
 from .lifter import Lifter, load_lifter
 from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
-from .motion import FEATURE_DIM, ROOT_POS, FeatureStats, Motion, feature_joint_mask
+from .motion import (FEATURE_DIM, ROOT_POS, FeatureStats, Motion, feature_joint_mask, resample_motion,
+                     source_positions, unpack_features)
 from .skeleton import ASSETS
 from .windows import split_windows, window_starts
 
@@ -26,12 +28,13 @@ class Prior:
     """A trained denoiser with its feature statistics and configs."""
 
     def __init__(self, model: Denoiser, stats: FeatureStats, diffusion: DiffusionConfig, device="cpu",
-                 lifter: Lifter | None = None):
+                 lifter: Lifter | None = None, fps: float = 30.0):
         self.model = model.eval().requires_grad_(False)
         self.lifter = None if lifter is None else lifter.to(device).eval().requires_grad_(False)
         self.stats = FeatureStats(stats.mean.to(device), stats.std.to(device))
         self.diffusion = diffusion
         self.device = torch.device(device)
+        self.fps = fps                # the frame rate it learnt motion at: it reconstructs at this rate
 
     @property
     def window(self) -> int:
@@ -51,7 +54,8 @@ class Prior:
                                   "describes (made by another seqprior version?)") from None
         stats = FeatureStats(ck["stats"]["mean"].float(), ck["stats"]["std"].float())
         lifter = load_lifter(ck["lifter"], path or DEFAULT_CHECKPOINT) if "lifter" in ck else None
-        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device, lifter)
+        fps = float(ck["config"].get("data", {}).get("fps", 30.0))
+        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device, lifter, fps)
 
     # -- core: denoise a batch of windows -------------------------------------------------------------
     def denoise_windows(self, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor, steps: int,
@@ -92,21 +96,35 @@ class Prior:
 
     # -- the API --------------------------------------------------------------------------------------
     def sample(self, frames: int = 120, n: int = 1, seed: int = 0, steps: int | None = None, fps: float = 30.0) -> Motion:
-        """n unconditional motions of ``frames`` frames, world frame with the ground at y = 0."""
+        """n unconditional motions of ``frames`` frames at ``fps``, world frame with the ground at y = 0
+        (made at the prior's own frame rate and resampled: it knows motion at the speed it learnt it)."""
         from .ground import estimate_ground, to_world
         g = torch.Generator().manual_seed(seed)
-        zeros = torch.zeros(n, frames, FEATURE_DIM)
+        work = frames if self._same_rate(fps) else len(source_positions(frames, fps, self.fps))
+        zeros = torch.zeros(n, work, FEATURE_DIM)
         x = self._sequential(zeros, zeros.bool(), steps or self.diffusion.sample_steps, g)
-        motion = Motion.from_features(x, fps=fps)
-        return plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
+        motion = Motion.from_features(x, fps=self.fps)
+        motion = plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
+        return motion if self._same_rate(fps) else resample_motion(motion, fps, frames)
+
+    def _same_rate(self, fps: float) -> bool:
+        return abs(fps - self.fps) <= 1e-3 * self.fps
 
     def inpaint(self, motion: Motion, known: Tensor, seed: int = 0, steps: int | None = None) -> Motion:
         """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
-        known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly."""
+        known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly. A
+        motion at another frame rate than the prior's is inpainted at the prior's (each of those frames
+        known as the nearest input frame is) and resampled back."""
         T = motion.frames
         joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
         mask = feature_joint_mask(joints)                                                     # (B, T, D)
         x0 = motion.features().detach().cpu().float()
+        if T > 1 and not self._same_rate(motion.fps):
+            near = source_positions(T, motion.fps, self.fps).round().long()
+            work = self.inpaint(resample_motion(motion, self.fps), joints[0, near], seed, steps)
+            back = resample_motion(work, motion.fps, T)
+            root, rot, contacts = unpack_features(torch.where(mask, x0, back.features()))
+            return replace(back, root_pos=root, rot=rot, contacts=contacts)
         shift = self._virtual_camera_shift(x0, mask)
         x = x0.clone()
         x[..., ROOT_POS] -= shift

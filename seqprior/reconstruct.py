@@ -21,9 +21,10 @@ from torch import Tensor
 from .camera import Camera
 from .cleanup import plant_feet
 from .keypoint_formats import CANONICAL
+from .keypoints import resample_keypoints
 from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
-from .motion import FEATURE_DIM, Motion, smooth_in_time
+from .motion import FEATURE_DIM, Motion, resample_motion, smooth_in_time
 from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
@@ -206,9 +207,14 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
 def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int = 0,
                 cfg: ReconstructConfig = ReconstructConfig()) -> Motion:
     """Keypoints (P tracks) -> Motion batch of P in the world frame (ground y = 0, camera at
-    (0, camera_height, 0)), at the input's fps. ``steps`` None: ``cfg.steps``."""
+    (0, camera_height, 0)), at the input's fps. ``steps`` None: ``cfg.steps``. Input at another frame
+    rate than the prior's is reconstructed at the prior's (the prior and the lifter know motion at the
+    speed they learnt it; 12 held-out segments at 60 fps: WA 170 mm without this) and resampled back."""
     steps = steps or cfg.steps
     fps = float(keypoints.fps or 30.0)
+    if keypoints.frames > 1 and abs(fps - prior.fps) > 1e-3 * prior.fps:
+        work = reconstruct(prior, resample_keypoints(keypoints, prior.fps), camera, steps, seed, cfg)
+        return resample_motion(work, fps, keypoints.frames)
     rays, vis = observation_rays(keypoints.canonical().float(), camera)
     seen = joint_visibility(vis.clamp(0, 1))                                     # (P, T, 22)
     targets = lift_targets(prior, rays, vis, seen, cfg)

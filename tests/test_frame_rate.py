@@ -1,0 +1,96 @@
+"""Other frame rates: motions and keypoints resampled exactly where frames coincide, never across a gap;
+the prior and the fit reconstruct at the rate they were built for and answer at the input's."""
+
+import torch
+
+from seqprior import Prior
+from seqprior.fit import FitConfig, fit
+from seqprior.keypoints import Keypoints, resample_keypoints
+from seqprior.motion import Motion, resample_motion, source_positions
+from seqprior.rotations import axis_rotation, geodesic_angle
+
+from test_fit import CAM, observe, walk
+from test_prior import _keypoints
+
+
+def _spin(T: int, fps: float) -> Motion:
+    """float64: the root moving linearly, every joint turning at a constant rate about its own axis."""
+    t = torch.arange(T, dtype=torch.float64) / fps
+    axes = ("X", "Y", "Z")
+    rot = torch.stack([axis_rotation(axes[j % 3], (0.5 + 0.1 * j) * t) for j in range(22)], 1)    # (T, 22, 3, 3)
+    root = torch.stack([t, 0.9 + 0 * t, 4.0 - 2 * t], -1)
+    return Motion(root[None], rot[None], torch.zeros(1, T, 4, dtype=torch.float64),
+                  torch.ones(1, 4, dtype=torch.float64), fps)
+
+
+def test_source_positions_cover_the_clip():
+    assert source_positions(10, 60.0, 30.0).tolist() == [0, 2, 4, 6, 8, 9]   # the last: 10 clamped to 9
+    assert source_positions(5, 30.0, 60.0).tolist() == [0, 0.5, 1, 1.5, 2, 2.5, 3, 3.5, 4]
+    assert source_positions(1, 25.0, 30.0).tolist() == [0]
+    assert source_positions(7, 30.0, 60.0, count=3).tolist() == [0, 0.5, 1]
+
+
+def test_motion_resampling_round_trip_float64():
+    m = _spin(11, 30.0)
+    up = resample_motion(m, 60.0)
+    assert up.frames == 21 and up.fps == 60.0 and up.rot.dtype == torch.float64
+    back = resample_motion(up, 30.0, m.frames)
+    assert torch.allclose(back.rot, m.rot, atol=1e-12) and torch.allclose(back.root_pos, m.root_pos, atol=1e-12)
+    assert torch.allclose(up.root_pos, _spin(21, 60.0).root_pos, atol=1e-12)     # linear motion: exact between
+    # between frames the rotations are proper and within 1e-3 rad of the constant-rate truth
+    R = up.rot[0]
+    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-12)
+    assert geodesic_angle(R, _spin(21, 60.0).rot[0]).max() < 1e-3
+
+
+def test_keypoint_resampling_interpolates_seen_and_never_bridges_a_gap():
+    data = torch.zeros(1, 3, 2, 3)
+    data[0, :, 0] = torch.tensor([[10.0, 20.0, 0.8], [12.0, 22.0, 0.6], [14.0, 24.0, 0.8]])
+    data[0, :, 1] = torch.tensor([[5.0, 5.0, 0.9], [0.0, 0.0, 0.0], [9.0, 9.0, 0.9]])   # missing in frame 1
+    kp = resample_keypoints(Keypoints(data, "coco17", 30.0, 100, 100), 60.0)
+    assert kp.frames == 5 and kp.fps == 60.0 and kp.width == 100
+    assert torch.allclose(kp.data[0, 1, 0], torch.tensor([11.0, 21.0, 0.7]))            # halfway, both seen
+    assert torch.equal(kp.data[0, ::2], data[0])                                          # the input's frames kept
+    c = kp.data[0, :, 1, 2]
+    assert c[1] == 0 and c[2] == 0                            # nothing invented next to the gap
+    assert ((c == 0) | (c == data[0, 0, 1, 2])).all()           # never a blend with a missing keypoint
+
+
+def test_fit_at_60_fps_answers_as_at_30_where_frames_coincide():
+    m = walk(T=11)
+    kp30 = observe(m)
+    kp60 = resample_keypoints(kp30, 60.0)
+    cfg = FitConfig(iterations=(40, 40))
+    a, b = fit(kp30, CAM, cfg), fit(kp60, CAM, cfg)
+    assert b.frames == 21 and b.fps == 60.0
+    assert torch.allclose(b.joint_positions()[::2], a.joint_positions(), atol=1e-5)
+
+
+def test_reconstruct_at_another_frame_rate(tiny_checkpoint):
+    prior = Prior.load(tiny_checkpoint)
+    assert prior.fps == 30.0
+    kp30, cam = _keypoints(20)
+    kp60 = resample_keypoints(kp30, 60.0)
+    a, b = prior.reconstruct(kp30, cam, steps=2, seed=0), prior.reconstruct(kp60, cam, steps=2, seed=0)
+    assert b.frames == 39 and b.fps == 60.0 and b.camera_height == a.camera_height
+    assert torch.allclose(b.joint_positions()[::2], a.joint_positions(), atol=1e-5)
+    kp25 = Keypoints(kp30.data[:, :7], kp30.format, 25.0, kp30.width, kp30.height)
+    c = prior.reconstruct(kp25, cam, steps=2, seed=0)
+    assert c.frames == 7 and c.fps == 25.0 and torch.isfinite(c.joint_positions()).all()
+
+
+def test_sample_and_inpaint_at_another_frame_rate(tiny_checkpoint):
+    from seqprior.synthetic import SyntheticConfig, generate
+    prior = Prior.load(tiny_checkpoint)
+    a = prior.sample(frames=40, n=1, seed=0, steps=2, fps=60.0)
+    assert a.frames == 40 and a.fps == 60.0
+    # made at the prior's 30 fps over the same second and a half, then resampled
+    b = resample_motion(prior.sample(frames=21, n=1, seed=0, steps=2), 60.0, 40)
+    assert torch.allclose(a.root_pos, b.root_pos, atol=1e-6) and torch.allclose(a.rot, b.rot, atol=1e-6)
+    motion = resample_motion(generate(1, SyntheticConfig(frames=20), torch.Generator().manual_seed(0))[0], 60.0)
+    known = torch.zeros(motion.frames, dtype=torch.bool)
+    known[:6] = known[-6:] = True
+    out = prior.inpaint(motion, known, seed=0, steps=2)
+    assert out.frames == motion.frames and out.fps == 60.0
+    assert torch.allclose(out.joint_positions()[known], motion.joint_positions()[known], atol=1e-4)
+    assert torch.isfinite(out.joint_positions()).all()
