@@ -51,7 +51,14 @@ NEUTRAL = (("left_shoulder", "Z", -70.0), ("right_shoulder", "Z", 70.0), ("left_
 class FitConfig:
     iterations: tuple[int, int] = (200, 200)    # stage 1 (root, cheap: no FK over time), stage 2 (everything)
     lr: tuple[float, float] = (0.05, 0.04)
-    sigma_px: float = 40.0                      # Geman-McClure scale of the reprojection residual
+    sigma_m: float = 0.12                       # Geman-McClure scale of the reprojection residual, in metres
+                                                # at the person's distance (pixels over the clip's pixels per
+                                                # metre, ``pixels_per_metre``), so that the data term weighs the
+                                                # same on every camera (the earlier fixed 40 px, 0.085 m at the
+                                                # benchmark's cameras, weakened it 20 times on a 640 x 360
+                                                # image). 12 held-out 4 s segments, four scenarios, 0.085 /
+                                                # 0.12 / 0.16 m: mean PA 88.9 / 85.5 / 83.3, WA 149.7 / 148.9 /
+                                                # 155.0 mm
     w_vel: float = 2e-5                         # per (m/s)^2 of joint velocity
     w_acc: float = 4e-6                         # per (m/s^2)^2 of joint acceleration (both twice the
                                                 # earlier 1e-5 / 2e-6: 12 held-out 4 s segments, hidden
@@ -129,11 +136,13 @@ def _scale_logits(scales: Tensor) -> Tensor:
 
 # ------------------------------------------------------------------------------------ loss terms
 
-def reprojection(markers: Tensor, kp: Tensor, cam: Camera, sigma_px: float) -> Tensor:
+def reprojection(markers: Tensor, kp: Tensor, cam: Camera, sigma_px: float | Tensor) -> Tensor:
     """Geman-McClure reprojection per frame. markers (B, T, K, 3) world, kp (B, T, K, 3) pixels +
-    confidence -> (B, T) confidence-weighted sum of rho((r / sigma)^2), r in focal-normalised units."""
+    confidence, sigma_px a number or (B,) per person -> (B, T) confidence-weighted sum of
+    rho((r / sigma)^2), r in pixels."""
     uv, _ = cam.project(markers)
-    e = ((uv - kp[..., :2]) / sigma_px).square().sum(-1)                      # (B, T, K)
+    sigma = torch.as_tensor(sigma_px, dtype=uv.dtype).reshape(-1, 1, 1, 1)
+    e = ((uv - kp[..., :2]) / sigma).square().sum(-1)                         # (B, T, K)
     return (kp[..., 2] * e / (1 + e)).sum(-1)
 
 
@@ -203,6 +212,14 @@ def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, 
     return root, valid
 
 
+def pixels_per_metre(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> Tensor:
+    """How many pixels a metre spans at the person's distance over the clip: the focal over the median
+    distance from the 2D body size (``initial_root``; 4 m without any torso). kp (B, T, K, 3) -> (B,)."""
+    root, valid = initial_root(kp, fmt, cam)
+    dist = root.norm(dim=-1).masked_fill(~valid, float("nan")).nanmedian(1).values.nan_to_num(4.0)
+    return cam.focal / dist.clamp(min=0.5)
+
+
 # ------------------------------------------------------------------------------------ the stages
 
 def _adam(params: list[Tensor], lr: float, iters: int, closure, betas: tuple[float, float] = (0.9, 0.999),
@@ -227,11 +244,11 @@ def _adam(params: list[Tensor], lr: float, iters: int, closure, betas: tuple[flo
 
 
 def fit_root(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, local: Tensor,
-             scales: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+             scales: Tensor, sigma_px: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Stage 1: per-frame root position and orientation, and the torso scale, with the body held in
     ``local`` (B, 22, 3, 3), from the torso keypoints, tried facing four directions (the torso scale
     is free here so that a short torso is not explained by leaning towards the camera).
-    kp (B, T, K, 3) -> root (B, T, 3), root rotation (B, T, 3, 3), scales (B, 4)."""
+    kp (B, T, K, 3), sigma_px (B,) -> root (B, T, 3), root rotation (B, T, 3, 3), scales (B, 4)."""
     B, T, K, _ = kp.shape
     torso = _torso_keypoints(fmt)
     root0, _ = initial_root(kp, fmt, cam)
@@ -251,7 +268,7 @@ def fit_root(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, local
         rel = _body_markers(local4, s, fmt)[:, None, torso]                   # (4B, 1, k, 3) around the root
         R = rot6d_to_matrix(r6)                                               # (4B, T, 3, 3)
         markers = root[:, :, None] + (R[:, :, None] @ rel[..., None])[..., 0]
-        return (reprojection(markers, obs, cam, cfg.sigma_px) + cfg.w_upright * (1 - R[..., 1, 1])
+        return (reprojection(markers, obs, cam, sigma_px.repeat(4)) + cfg.w_upright * (1 - R[..., 1, 1])
                 + cfg.w_scale * torch.log(s[:, 1:2]).square())
 
     _adam([root, r6, logits], cfg.lr[0], cfg.iterations[0], lambda: per_frame().sum())
@@ -291,7 +308,8 @@ def group_chains(init: Motion, fmt: KeypointFormat) -> tuple[Tensor, Tensor]:
     return torch.stack(chains, 2), fixed
 
 
-def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, init: Motion) -> tuple[Tensor, Tensor]:
+def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, init: Motion,
+               sigma_px: Tensor) -> tuple[Tensor, Tensor]:
     """Stage 1 with an initial motion: per-frame translations (B, T, 3) that place ``init``'s poses
     where the 2D puts them (a prior's own depths may be off: monocular depth comes only from body
     size), starting from the 2D-size depth estimate, and the bone scales (B, 4) of the torso, arms and
@@ -318,7 +336,7 @@ def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, ini
         s = _scales(logits, overall)[:, 1:]                                      # (B, 3)
         markers = (init.root_pos + shift)[:, :, None] + fixed + (s[:, None, :, None, None] * chains).sum(2)
         vel, acc = smoothness(shift[:, :, None], fps)
-        return (reprojection(markers, kp, cam, cfg.sigma_px).sum() / norm
+        return (reprojection(markers, kp, cam, sigma_px).sum() / norm
                 + cfg.w_shift_vel * vel + cfg.w_shift_acc * acc + cfg.w_scale * torch.log(s).square().sum(-1).mean())
 
     _adam([shift, logits], cfg.lr[0], cfg.iterations[0], loss)
@@ -373,8 +391,10 @@ def joint_target_penalty(pos: Tensor, targets: JointTargets) -> Tensor:
 
 
 def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
-            anchor: Motion | None, anchor_weight: float | Tensor, targets: JointTargets | None = None) -> Motion:
-    """Stage 2: everything, with the temporal terms. ``start`` gives the initial values (gravity-view)."""
+            anchor: Motion | None, anchor_weight: float | Tensor, targets: JointTargets | None,
+            sigma_px: Tensor) -> Motion:
+    """Stage 2: everything, with the temporal terms. ``start`` gives the initial values (gravity-view);
+    sigma_px (B,) the robust scale per person."""
     root = start.root_pos.clone().requires_grad_(True)
     r6 = matrix_to_rot6d(start.rot).clone().requires_grad_(True)
     logits = _scale_logits(start.scales).requires_grad_(True)
@@ -390,7 +410,7 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
         local = rot6d_to_matrix(r6)
         pos, glob = forward_kinematics(root, local, scaled_offsets(scales)[:, None])
         markers = marker_positions(pos, glob, fmt, overall.expand(-1, pos.shape[1]))
-        total = (reprojection(markers, kp, cam, cfg.sigma_px).sum() / norm
+        total = (reprojection(markers, kp, cam, sigma_px).sum() / norm
                  + _regularisers(cfg, pos, local, r6, scales, ground, fps))
         if target is not None and bool((aw > 0).any()):
             total = total + (aw * (matrix_to_rot6d(local) - target).square().sum(-1)).sum(-1).mean()
@@ -416,33 +436,33 @@ def _per_frame_at(anchor_weight: float | Tensor, targets: JointTargets | None,
 
 
 def fit_coarse_to_fine(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float, start: Motion,
-                       anchor: Motion | None, anchor_weight: float | Tensor,
-                       targets: JointTargets | None = None) -> Motion:
+                       anchor: Motion | None, anchor_weight: float | Tensor, targets: JointTargets | None,
+                       sigma_px: Tensor) -> Motion:
     """Stage 2 (``fit_all``) first on every 2nd frame of ``kp`` (B, N, K, 3) for ``cfg.coarse_iterations``
     steps, interpolated back to all N, then on all N for ``cfg.iterations[1]`` (none: the interpolated
     coarse result). The coarse steps cost about half as much and do what first-order steps do slowly
     (depth over time, bone scales); the fine ones restore fast motion. Per-frame inputs (``anchor``,
     an (B, N, 22) ``anchor_weight``, ``targets``) are taken at the same frames."""
     if cfg.coarse_iterations <= 0:
-        return fit_all(kp, fmt, cam, cfg, fps, start, anchor, anchor_weight, targets)
+        return fit_all(kp, fmt, cam, cfg, fps, start, anchor, anchor_weight, targets, sigma_px)
     N = kp.shape[1]
     idx = keyframes(N, 2)
     at = lambda m: None if m is None else motion_at(m, idx, fps / 2)  # noqa: E731
     aw, sub = _per_frame_at(anchor_weight, targets, idx)
     coarse_cfg = replace(cfg, iterations=(cfg.iterations[0], cfg.coarse_iterations), lr=(cfg.lr[0], cfg.coarse_lr))
-    coarse = fit_all(kp[:, idx], fmt, cam, coarse_cfg, fps / 2, at(start), at(anchor), aw, sub)
+    coarse = fit_all(kp[:, idx], fmt, cam, coarse_cfg, fps / 2, at(start), at(anchor), aw, sub, sigma_px)
     mid = motion_from_keyframes(coarse, idx, N, fps)
     if cfg.iterations[1] <= 0:
         return mid
-    return fit_all(kp, fmt, cam, cfg, fps, mid, anchor, anchor_weight, targets)
+    return fit_all(kp, fmt, cam, cfg, fps, mid, anchor, anchor_weight, targets, sigma_px)
 
 
 def _start_from_scratch(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: float,
-                        generator: torch.Generator) -> Motion:
+                        generator: torch.Generator, sigma_px: Tensor) -> Motion:
     B, T, _, _ = kp.shape
     scales = torch.ones(B, 4, dtype=kp.dtype)
     local = neutral_pose(kp.dtype).expand(B, NUM_JOINTS, 3, 3)
-    root, root_rot, scales = fit_root(kp, fmt, cam, cfg, local, scales)
+    root, root_rot, scales = fit_root(kp, fmt, cam, cfg, local, scales, sigma_px)
     noise = torch.randn(B, 1, NUM_JOINTS, 3, generator=generator, dtype=kp.dtype) * cfg.jitter
     rot = (local[:, None] @ axis_angle_to_matrix(noise)).expand(B, T, NUM_JOINTS, 3, 3).clone()
     rot[:, :, 0] = root_rot
@@ -470,17 +490,18 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     idx = keyframes(T, cfg.stride)
     fps_k = fps / max(1, cfg.stride)
     obs = kp.data.float()[:, idx]                                              # (P, N, K, 3)
+    sigma_px = cfg.sigma_m * pixels_per_metre(obs, fmt, cam)                   # (P,)
     if init is None:
-        start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator), None
+        start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator, sigma_px), None
     else:
         d = init.detach()
         d = replace(d, root_pos=d.root_pos.float(), rot=d.rot.float(), scales=d.scales.float())
         init = motion_at(d, idx, fps_k)
-        shift, scales = fit_offset(obs, fmt, cam, cfg, init)
+        shift, scales = fit_offset(obs, fmt, cam, cfg, init, sigma_px)
         start = replace(init, root_pos=init.root_pos + shift, scales=scales)
         anchor = start
     anchor_weight, targets = _per_frame_at(anchor_weight, targets, idx)
-    gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets)
+    gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets, sigma_px)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
     if init is not None and cfg.keep_detail:
         gv = correction_from_keyframes(replace(d, fps=fps), gv, idx)

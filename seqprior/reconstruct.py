@@ -56,6 +56,10 @@ class ReconstructConfig:
                                      # of those WA 67.8 -> 67.0 clean, 4x (this) 65.8, 8x 64.9 but 100.7
                                      # with the legs hidden; accel error 7.62 -> 7.28 -> 6.95 -> 6.66)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
+    refine_sigma_m: float = 0.085    # the refinement's robust scale of the 2D residual (``FitConfig.sigma_m``;
+                                     # 12 held-out segments, four scenarios: 0.06 / 0.085 / 0.12 m, mean PA
+                                     # 47.3 / 47.2 / 48.0, WA 78.1 / 80.0 / 85.3, hidden joints 105.0 / 103.7
+                                     # / 103.0, accel lowest at 0.12)
     refine_stride: int = 2           # refine every 2nd frame (``FitConfig.stride``) and, with
     refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of
                                      # the prior's motion (``FitConfig.keep_detail``), its own motion
@@ -196,7 +200,7 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
-                      stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail,
+                      stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)

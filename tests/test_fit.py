@@ -189,3 +189,17 @@ def test_coarse_to_fine_refinement_improves_a_perturbed_motion(fine):
     assert after < 0.6 * before, (before, after)
     one = fit(observe(walk(T=1)), CAM, cfg, init=walk(T=1), anchor_weight=0.01)   # one frame: one keyframe
     assert one.frames == 1 and torch.isfinite(one.joint_positions()).all()
+
+
+def test_fit_weighs_the_2d_alike_on_any_camera():
+    # the same scene through a lens of a third the focal: the 2D is the same rays, a third the pixels; the
+    # robust scale is in metres at the person (``FitConfig.sigma_m``), so the fit is the same
+    m = walk(T=9)
+    wide = Camera.from_image(1920, 1080, focal=800.0, pitch=-0.1)
+    pos, glob = m.fk()
+    outs = []
+    for cam in (CAM, wide):
+        uv, _ = cam.project(marker_positions(pos, glob, load_format("body25")))
+        kp = Keypoints(torch.cat([uv, torch.full_like(uv[..., :1], 0.9)], -1), "body25", m.fps, 1920, 1080)
+        outs.append(fit(kp, cam, FitConfig(iterations=(40, 40))).joint_positions())
+    assert (outs[0] - outs[1]).norm(dim=-1).max() < 1e-3

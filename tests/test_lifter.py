@@ -143,9 +143,11 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
     dist = []
     for w in (0.0, 200.0):
-        # with the pose terms, as when the bound was set: without them the unpulled result starts closer to
-        # the random lifter's joints (0.306 vs 0.329 m) and the pulled one ends the same (0.260)
-        cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40, refine_pose_terms=True)
+        # with the pose terms and the 2D's robust scale (40 px on this camera: 0.174 m at the person) as when
+        # the bound was set: without the pose terms the unpulled result starts closer to the random lifter's
+        # joints (0.306 vs 0.329 m), at 0.085 m too (0.320), and the pulled one ends the same (0.260)
+        cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40, refine_pose_terms=True,
+                      refine_sigma_m=0.174)
         out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
         assert torch.isfinite(out.joint_positions()).all()
         j = out.fk()[0].detach()
