@@ -30,7 +30,7 @@ from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_cont
 from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
 from .keypoints import resample_keypoints
 from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, motion_at, motion_from_keyframes,
-                     resample_motion, resample_time, smooth_motion, source_positions)
+                     resample_motion, resample_time, same_rate, smooth_motion, source_positions)
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
@@ -481,7 +481,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     Same inputs and generator, same output."""
     generator = generator or torch.Generator().manual_seed(0)
     fps = float(kp.fps or 30.0)
-    if cfg.fps and kp.frames > 1 and abs(fps - cfg.fps) > 1e-3 * cfg.fps:
+    if cfg.fps and kp.frames > 1 and not same_rate(fps, cfg.fps):
         return _fit_at_rate(kp, cam, cfg, init, anchor_weight, generator, targets)
     fmt = load_format(kp.format)
     if cfg.calibrated_markers:

@@ -152,6 +152,11 @@ def interpolate_frames(x: Tensor, idx: Tensor, T: int) -> Tensor:
     return x[:, lo] * (1 - w) + x[:, hi] * w
 
 
+def same_rate(fps: float, other: float) -> bool:
+    """Frame rates within 1 % count as one (29.97 and 30): resampling between them would only blur."""
+    return abs(fps - other) <= 0.01 * other
+
+
 def source_positions(frames: int, src_fps: float, fps: float, count: int | None = None) -> Tensor:
     """Where the frames of a clip at ``fps`` fall among its ``frames`` frames at ``src_fps``: (N,)
     fractional source frame indices (float64, clamped to the last frame), frame 0 on frame 0. N is

@@ -15,7 +15,7 @@ from .lifter import Lifter, load_lifter
 from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
 from .motion import (FEATURE_DIM, ROOT_POS, FeatureStats, Motion, feature_joint_mask, resample_motion,
-                     source_positions, unpack_features)
+                     same_rate, source_positions, unpack_features)
 from .skeleton import ASSETS
 from .windows import split_windows, window_starts
 
@@ -100,15 +100,12 @@ class Prior:
         (made at the prior's own frame rate and resampled: it knows motion at the speed it learnt it)."""
         from .ground import estimate_ground, to_world
         g = torch.Generator().manual_seed(seed)
-        work = frames if self._same_rate(fps) else len(source_positions(frames, fps, self.fps))
+        work = frames if same_rate(fps, self.fps) else len(source_positions(frames, fps, self.fps))
         zeros = torch.zeros(n, work, FEATURE_DIM)
         x = self._sequential(zeros, zeros.bool(), steps or self.diffusion.sample_steps, g)
         motion = Motion.from_features(x, fps=self.fps)
         motion = plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
-        return motion if self._same_rate(fps) else resample_motion(motion, fps, frames)
-
-    def _same_rate(self, fps: float) -> bool:
-        return abs(fps - self.fps) <= 1e-3 * self.fps
+        return motion if same_rate(fps, self.fps) else resample_motion(motion, fps, frames)
 
     def inpaint(self, motion: Motion, known: Tensor, seed: int = 0, steps: int | None = None) -> Motion:
         """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
@@ -119,7 +116,7 @@ class Prior:
         joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
         mask = feature_joint_mask(joints)                                                     # (B, T, D)
         x0 = motion.features().detach().cpu().float()
-        if T > 1 and not self._same_rate(motion.fps):
+        if T > 1 and not same_rate(motion.fps, self.fps):
             near = source_positions(T, motion.fps, self.fps).round().long()
             work = self.inpaint(resample_motion(motion, self.fps), joints[0, near], seed, steps)
             back = resample_motion(work, motion.fps, T)

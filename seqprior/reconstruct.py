@@ -24,7 +24,7 @@ from .keypoint_formats import CANONICAL
 from .keypoints import resample_keypoints
 from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
-from .motion import FEATURE_DIM, Motion, resample_motion, smooth_in_time
+from .motion import FEATURE_DIM, Motion, resample_motion, same_rate, smooth_in_time
 from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
@@ -216,7 +216,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     speed they learnt it; 12 held-out segments at 60 fps: WA 170 mm without this) and resampled back."""
     steps = steps or cfg.steps
     fps = float(keypoints.fps or 30.0)
-    if keypoints.frames > 1 and abs(fps - prior.fps) > 1e-3 * prior.fps:
+    if keypoints.frames > 1 and not same_rate(fps, prior.fps):
         work = reconstruct(prior, resample_keypoints(keypoints, prior.fps), camera, steps, seed, cfg)
         return resample_motion(work, fps, keypoints.frames)
     rays, vis = observation_rays(keypoints.canonical().float(), camera)

@@ -94,3 +94,12 @@ def test_sample_and_inpaint_at_another_frame_rate(tiny_checkpoint):
     assert out.frames == motion.frames and out.fps == 60.0
     assert torch.allclose(out.joint_positions()[known], motion.joint_positions()[known], atol=1e-4)
     assert torch.isfinite(out.joint_positions()).all()
+
+
+def test_rates_within_one_percent_are_not_resampled(tiny_checkpoint):
+    prior = Prior.load(tiny_checkpoint)
+    kp30, cam = _keypoints(20)
+    ntsc = Keypoints(kp30.data, kp30.format, 29.97, kp30.width, kp30.height)
+    a, b = prior.reconstruct(kp30, cam, steps=2, seed=0), prior.reconstruct(ntsc, cam, steps=2, seed=0)
+    assert b.frames == 20 and b.fps == 29.97          # not resampled: only the rate in the velocities differs
+    assert (a.joint_positions() - b.joint_positions()).norm(dim=-1).max() < 2e-3
