@@ -59,18 +59,26 @@ class Keypoints:
 
 def resample_keypoints(kp: Keypoints, fps: float) -> Keypoints:
     """The same tracks at another frame rate, covering the whole clip (``motion.source_positions``).
-    A keypoint seen in both neighbouring input frames is interpolated linearly (position and
-    confidence); one seen in only one of them is taken from it where that is the nearer frame, else it
-    is missing (no keypoint is invented across a gap)."""
-    from .motion import bracket, source_positions
+    Each output frame is a tent-weighted mean of the input frames within one output frame period of it
+    (one input frame when upsampling: linear interpolation; when downsampling all of them, so that no
+    observation is dropped and the noise averages, as an anti-aliasing filter would), over the frames
+    where the keypoint is seen; it is missing where the frames that saw it hold less than half the
+    tent's weight (a lone missing frame is bridged, a gap is not filled)."""
+    from .motion import source_positions
     P, T, K, _ = kp.data.shape
-    lo, hi, w = bracket(source_positions(T, float(kp.fps or fps), fps), T)
-    a, b = kp.data[:, lo], kp.data[:, hi]                                       # (P, N, K, 3)
-    wt = w.to(kp.data.dtype).reshape(1, -1, 1, 1)
-    near = torch.where(wt < 0.5, a, b)
-    both = (a[..., 2:] > 0) & (b[..., 2:] > 0)
-    data = torch.where(both, a * (1 - wt) + b * wt, torch.where(near[..., 2:] > 0, near, torch.zeros_like(near)))
-    return Keypoints(data, kp.format, fps, kp.width, kp.height, kp.source)
+    src = float(kp.fps or fps)
+    pos = source_positions(T, src, fps)                                          # (N,) in input frames
+    width = max(1.0, src / fps)                                                  # input frames per output frame
+    reach = math.ceil(width)
+    j = pos.floor().long()[:, None] + torch.arange(-reach, reach + 1)            # (N, M)
+    tent = (1 - (j - pos[:, None]).abs() / width).clamp(min=0).to(kp.data.dtype)
+    x = kp.data[:, j.clamp(0, T - 1)]                                            # (P, N, M, K, 3)
+    w = tent[None, :, :, None] * (x[..., 2] > 0)                                 # (P, N, M, K)
+    seen = w.sum(2)                                                              # (P, N, K)
+    mean = (w[..., None] * x).sum(2) / seen.clamp(min=1e-12)[..., None]
+    ok = seen >= 0.5 * tent.sum(1)[None, :, None] - 1e-6
+    return Keypoints(torch.where(ok[..., None], mean, torch.zeros_like(mean)), kp.format, fps, kp.width,
+                     kp.height, kp.source)
 
 
 @dataclass(frozen=True)

@@ -172,20 +172,28 @@ def bracket(pos: Tensor, frames: int) -> tuple[Tensor, Tensor, Tensor]:
     return lo, (lo + 1).clamp(max=frames - 1), pos - lo
 
 
-def resample_time(x: Tensor, pos: Tensor) -> Tensor:
-    """x (B, T, ...) linearly at fractional frame positions pos (N,) -> (B, N, ...)."""
-    lo, hi, w = bracket(pos, x.shape[1])
+def resample_time(x: Tensor, pos: Tensor, cubic: bool = False) -> Tensor:
+    """x (B, T, ...) at fractional frame positions pos (N,) -> (B, N, ...): linearly, or with ``cubic``
+    by Catmull-Rom (exact at the frames, smooth across them, linear motion kept exactly: the ends are
+    extended linearly), so that upsampled motion has no kink, and no acceleration spike, at every frame."""
+    T = x.shape[1]
+    lo, hi, w = bracket(pos, T)
     w = w.to(x.dtype).reshape(1, -1, *([1] * (x.dim() - 2)))
-    return x[:, lo] * (1 - w) + x[:, hi] * w
+    a, b = x[:, lo], x[:, hi]
+    if not cubic or T < 3:
+        return a * (1 - w) + b * w
+    ext = torch.cat([2 * x[:, :1] - x[:, 1:2], x, 2 * x[:, -1:] - x[:, -2:-1]], 1)     # (B, T + 2, ...)
+    p0, p3 = ext[:, lo], ext[:, hi + 2]                                                  # x[lo - 1], x[hi + 1]
+    return 0.5 * (2 * a + (b - p0) * w + (2 * p0 - 5 * a + 4 * b - p3) * w ** 2 + (3 * a - p0 - 3 * b + p3) * w ** 3)
 
 
 def resample_motion(motion: Motion, fps: float, frames: int | None = None) -> Motion:
     """The same motion at another frame rate (``frames`` frames, else as many as cover it): root
-    positions and contacts linearly, rotations through their 6D (re-orthonormalised: close to slerp
-    between neighbouring frames). Batch-first Motion in, same out."""
+    positions and rotations through their 6D (re-orthonormalised) by Catmull-Rom, contacts linearly.
+    Batch-first Motion in, same out."""
     pos = source_positions(motion.frames, motion.fps, fps, frames)
-    return replace(motion, root_pos=resample_time(motion.root_pos, pos),
-                   rot=rot6d_to_matrix(resample_time(matrix_to_rot6d(motion.rot), pos)),
+    return replace(motion, root_pos=resample_time(motion.root_pos, pos, cubic=True),
+                   rot=rot6d_to_matrix(resample_time(matrix_to_rot6d(motion.rot), pos, cubic=True)),
                    contacts=resample_time(motion.contacts, pos), fps=fps)
 
 

@@ -6,7 +6,7 @@ import torch
 from seqprior import Prior
 from seqprior.fit import FitConfig, fit
 from seqprior.keypoints import Keypoints, resample_keypoints
-from seqprior.motion import Motion, resample_motion, source_positions
+from seqprior.motion import Motion, resample_motion, resample_time, source_positions
 from seqprior.rotations import axis_rotation, geodesic_angle
 
 from test_fit import CAM, observe, walk
@@ -43,6 +43,19 @@ def test_motion_resampling_round_trip_float64():
     assert geodesic_angle(R, _spin(21, 60.0).rot[0]).max() < 1e-3
 
 
+def test_cubic_upsampling_keeps_linear_motion_and_has_no_acceleration_spikes():
+    t = torch.arange(11, dtype=torch.float64)
+    x = torch.stack([torch.sin(0.3 * t), 2 * t - 1], -1)[None]                     # (1, 11, 2)
+    pos = source_positions(11, 30.0, 60.0)
+    cubic, linear = resample_time(x, pos, cubic=True), resample_time(x, pos)
+    assert torch.allclose(cubic[0, :, 1], 2 * pos - 1, atol=1e-12)                 # to the last frame
+    assert torch.equal(cubic[0, ::2], x[0])
+    acc = lambda y: y[2:] - 2 * y[1:-1] + y[:-2]  # noqa: E731
+    truth = acc(torch.sin(0.3 * pos))
+    # linear interpolation bends at every input frame: second differences 0, a / 2, 0, ... for a / 4
+    assert (acc(cubic[0, :, 0]) - truth).abs().mean() < 0.2 * (acc(linear[0, :, 0]) - truth).abs().mean()
+
+
 def test_keypoint_resampling_interpolates_seen_and_never_bridges_a_gap():
     data = torch.zeros(1, 3, 2, 3)
     data[0, :, 0] = torch.tensor([[10.0, 20.0, 0.8], [12.0, 22.0, 0.6], [14.0, 24.0, 0.8]])
@@ -52,8 +65,19 @@ def test_keypoint_resampling_interpolates_seen_and_never_bridges_a_gap():
     assert torch.allclose(kp.data[0, 1, 0], torch.tensor([11.0, 21.0, 0.7]))            # halfway, both seen
     assert torch.equal(kp.data[0, ::2], data[0])                                          # the input's frames kept
     c = kp.data[0, :, 1, 2]
-    assert c[1] == 0 and c[2] == 0                            # nothing invented next to the gap
+    assert c[2] == 0                                            # the missing frame stays missing
+    assert torch.equal(kp.data[0, 1, 1], data[0, 0, 1]) and torch.equal(kp.data[0, 3, 1], data[0, 2, 1])
     assert ((c == 0) | (c == data[0, 0, 1, 2])).all()           # never a blend with a missing keypoint
+    # down to 30 fps from 60: each frame the [1, 2, 1] / 4 mean of its neighbours, a lone missing frame
+    # bridged by the two beside it, two missing in a row left missing
+    x = torch.arange(9, dtype=torch.float32)
+    d60 = torch.stack([x, 2 * x, torch.full_like(x, 0.8)], -1)[None, :, None].repeat(1, 1, 2, 1)   # (1, 9, 2, 3)
+    d60[0, 4, 0] = 0                                            # keypoint 0: frame 4 missing
+    d60[0, 4:6, 1] = 0                                          # keypoint 1: frames 4 and 5 missing
+    kp30 = resample_keypoints(Keypoints(d60, "coco17", 60.0, 100, 100), 30.0)
+    assert kp30.frames == 5 and torch.allclose(kp30.data[0, 1, 0], torch.tensor([2.0, 4.0, 0.8]))
+    assert torch.allclose(kp30.data[0, 2, 0], torch.tensor([4.0, 8.0, 0.8]))         # bridged: (3 + 5) / 2
+    assert kp30.data[0, 2, 1, 2] == 0 and kp30.data[0, 3, 1, 2] > 0
 
 
 def test_fit_at_60_fps_answers_as_at_30_where_frames_coincide():
@@ -62,8 +86,12 @@ def test_fit_at_60_fps_answers_as_at_30_where_frames_coincide():
     kp60 = resample_keypoints(kp30, 60.0)
     cfg = FitConfig(iterations=(40, 40))
     a, b = fit(kp30, CAM, cfg), fit(kp60, CAM, cfg)
+    c = fit(resample_keypoints(kp60, 30.0), CAM, cfg)
     assert b.frames == 21 and b.fps == 60.0
-    assert torch.allclose(b.joint_positions()[::2], a.joint_positions(), atol=1e-5)
+    # the 60 fps answer is the 30 fps one of its resampled 2D, at the frames they share
+    assert torch.allclose(b.joint_positions()[::2], c.joint_positions(), atol=1e-5)
+    # and that 2D is the 30 fps input blurred by [1, 6, 1] / 8 (the interpolated frames averaged in)
+    assert (b.joint_positions()[::2] - a.joint_positions()).norm(dim=-1).max() < 0.02      # 9.7 mm measured
 
 
 def test_reconstruct_at_another_frame_rate(tiny_checkpoint):
@@ -71,9 +99,11 @@ def test_reconstruct_at_another_frame_rate(tiny_checkpoint):
     assert prior.fps == 30.0
     kp30, cam = _keypoints(20)
     kp60 = resample_keypoints(kp30, 60.0)
-    a, b = prior.reconstruct(kp30, cam, steps=2, seed=0), prior.reconstruct(kp60, cam, steps=2, seed=0)
-    assert b.frames == 39 and b.fps == 60.0 and b.camera_height == a.camera_height
-    assert torch.allclose(b.joint_positions()[::2], a.joint_positions(), atol=1e-5)
+    # (the tiny test model is untrained: its answers to two slightly different 2D inputs differ a lot)
+    b = prior.reconstruct(kp60, cam, steps=2, seed=0)
+    c = prior.reconstruct(resample_keypoints(kp60, 30.0), cam, steps=2, seed=0)
+    assert b.frames == 39 and b.fps == 60.0 and b.camera_height == c.camera_height
+    assert torch.allclose(b.joint_positions()[::2], c.joint_positions(), atol=1e-5)
     kp25 = Keypoints(kp30.data[:, :7], kp30.format, 25.0, kp30.width, kp30.height)
     c = prior.reconstruct(kp25, cam, steps=2, seed=0)
     assert c.frames == 7 and c.fps == 25.0 and torch.isfinite(c.joint_positions()).all()
