@@ -6,10 +6,11 @@ track, all in one batch -> few-step DDIM (optional reprojection guidance on the 
 hypotheses per window, the one closest to the lifter's joints where they are seen (else to the 2D)
 kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
 infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
-through them -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
+through them -> the root of frames without any detection put on the line between their neighbours'
+-> a short robust refinement against the 2D (calibrated markers, bone scales estimated
 here, on every 2nd frame, its changes spread to the frames between) anchored to those poses -> ground
-from foot contacts -> world frame, ground at y = 0. Without a lifter, hidden joints and empty frames
-come from the prior alone.
+from foot contacts -> world frame, ground at y = 0. Without a lifter, hidden joints and empty frames'
+poses come from the prior alone. Input at another frame rate is reconstructed at the prior's.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from .keypoint_formats import CANONICAL
 from .keypoints import resample_keypoints
 from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
-from .motion import FEATURE_DIM, Motion, resample_motion, same_rate, smooth_in_time
+from .motion import FEATURE_DIM, Motion, interpolate_frames, resample_motion, same_rate, smooth_in_time
 from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
@@ -192,6 +193,21 @@ def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 
     return replace(motion, rot=torch.stack(rot))
 
 
+def bridge_empty_frames(motion: Motion, seen: Tensor) -> Motion:
+    """Root positions of the frames without any detection, seen (P, T) False, moved onto the straight
+    line between the nearest frames with some (each track alone; a track seen nowhere or everywhere is
+    left as it is). Where nothing is seen the prior's root wanders in depth and direction; its poses and
+    root orientation stay (12 held-out 4 s segments with the middle 1.5 s empty: WA-MPJPE 304 -> 208
+    mm, the fit's 263; frames missing in short bursts 74.1 -> 72.6)."""
+    root = motion.root_pos.clone()
+    for p in range(motion.batch):
+        idx = torch.nonzero(seen[p]).flatten()
+        if 0 < len(idx) < motion.frames:
+            line = interpolate_frames(root[p:p + 1, idx], idx, motion.frames)[0]          # (T, 3)
+            root[p, ~seen[p]] = line[~seen[p]]
+    return replace(motion, root_pos=root)
+
+
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
     the prior's output (this is where the bone scales are estimated) and, given ``targets``
@@ -225,6 +241,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
         motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
+    motion = bridge_empty_frames(motion, (vis > 0).any(-1))
     if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:

@@ -52,3 +52,17 @@ def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint):
         assert out.batch == 2 and out.frames == frames
         assert torch.isfinite(out.joint_positions()).all()
         assert out.camera_height is not None and out.camera_height > 0
+
+
+def test_empty_frames_get_the_root_between_their_neighbours():
+    from seqprior.reconstruct import bridge_empty_frames
+    m = generate(2, SyntheticConfig(frames=12), torch.Generator().manual_seed(2))[0]
+    seen = torch.ones(2, 12, dtype=torch.bool)
+    seen[0, 3:7] = False                                   # track 0: a gap; track 1: seen nowhere
+    seen[1] = False
+    out = bridge_empty_frames(m, seen)
+    a, b = m.root_pos[0, 2], m.root_pos[0, 7]
+    w = torch.arange(1, 5, dtype=a.dtype)[:, None] / 5
+    assert torch.allclose(out.root_pos[0, 3:7], a + w * (b - a), atol=1e-6)
+    assert torch.equal(out.root_pos[0, seen[0]], m.root_pos[0, seen[0]])
+    assert torch.equal(out.root_pos[1], m.root_pos[1]) and torch.equal(out.rot, m.rot)
