@@ -69,6 +69,11 @@ class ReconstructConfig:
                                      # 2nd, 85 at every 4th). Corrections at every 3rd or 4th frame were
                                      # as accurate on average and refined 40 s 0.2-0.3 / 0.5 s faster, but
                                      # some clips' WA 10-40 mm worse (README, Benchmark)
+    bridge_min_frames: int = 8       # runs of at least this many frames without any detection get their
+                                     # root on the line between their neighbours (``bridge_empty_frames``;
+                                     # over a 1.5 s gap WA 304 -> 208 mm; in the benchmark's short bursts
+                                     # mixed: 12 held-out segments WA 74.1 -> 72.6, its own 4 s cases
+                                     # 64.2 -> 67.2 held-out and 59.6 -> 61.2 trained-on, so left alone)
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
                                      # joints is kept (without a lifter: that best explains the 2D);
                                      # 2 measured within 1-2 mm of 1, either way, at twice the cost
@@ -193,19 +198,28 @@ def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 
     return replace(motion, rot=torch.stack(rot))
 
 
-def bridge_empty_frames(motion: Motion, seen: Tensor) -> Motion:
+def bridge_empty_frames(motion: Motion, seen: Tensor, min_frames: int = 1) -> Motion:
     """Root positions of the frames without any detection, seen (P, T) False, moved onto the straight
     line between the nearest frames with some (each track alone; a track seen nowhere or everywhere is
-    left as it is). Where nothing is seen the prior's root wanders in depth and direction; its poses and
-    root orientation stay (12 held-out 4 s segments with the middle 1.5 s empty: WA-MPJPE 304 -> 208
-    mm, the fit's 263; frames missing in short bursts 74.1 -> 72.6)."""
+    left as it is); only runs of at least ``min_frames`` empty frames. Where nothing is seen for long the
+    prior's root wanders in depth and direction; its poses and root orientation stay (12 held-out 4 s
+    segments with the middle 1.5 s empty: WA-MPJPE 304 -> 208 mm, the fit's 263)."""
     root = motion.root_pos.clone()
     for p in range(motion.batch):
         idx = torch.nonzero(seen[p]).flatten()
         if 0 < len(idx) < motion.frames:
             line = interpolate_frames(root[p:p + 1, idx], idx, motion.frames)[0]          # (T, 3)
-            root[p, ~seen[p]] = line[~seen[p]]
+            gap = ~seen[p] & (_run_lengths(~seen[p]) >= min_frames)
+            root[p, gap] = line[gap]
     return replace(motion, root_pos=root)
+
+
+def _run_lengths(x: Tensor) -> Tensor:
+    """The length of the run of equal values each element of x (T,) bool is in. -> (T,) long."""
+    change = torch.ones(len(x), dtype=torch.bool)
+    change[1:] = x[1:] != x[:-1]
+    run = torch.cumsum(change, 0) - 1
+    return torch.bincount(run)[run]
 
 
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
@@ -241,7 +255,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
         motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
-    motion = bridge_empty_frames(motion, (vis > 0).any(-1))
+    motion = bridge_empty_frames(motion, (vis > 0).any(-1), cfg.bridge_min_frames)
     if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
     else:

@@ -66,3 +66,4 @@ def test_empty_frames_get_the_root_between_their_neighbours():
     assert torch.allclose(out.root_pos[0, 3:7], a + w * (b - a), atol=1e-6)
     assert torch.equal(out.root_pos[0, seen[0]], m.root_pos[0, seen[0]])
     assert torch.equal(out.root_pos[1], m.root_pos[1]) and torch.equal(out.rot, m.rot)
+    assert torch.equal(bridge_empty_frames(m, seen, min_frames=5).root_pos, m.root_pos)   # a 4-frame gap: kept
