@@ -15,7 +15,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"))
     ap.add_argument("--focal", type=float, help="focal length in pixels (default: camera.json or a default FOV)")
     ap.add_argument("--pitch", type=float, default=0.0, help="camera pitch in degrees, > 0 looks up (default level)")
-    ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30)")
+    ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30; other rates than 30 are "
+                    "reconstructed at 30 and resampled back)")
     ap.add_argument("--method", choices=("prior", "fit"), default="prior")
     ap.add_argument("--steps", type=int, help="denoising steps (default: 10)")
     ap.add_argument("--seed", type=int, default=0)

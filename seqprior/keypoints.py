@@ -63,7 +63,8 @@ def resample_keypoints(kp: Keypoints, fps: float) -> Keypoints:
     (one input frame when upsampling: linear interpolation; when downsampling all of them, so that no
     observation is dropped and the noise averages, as an anti-aliasing filter would), over the frames
     where the keypoint is seen; it is missing where the frames that saw it hold less than half the
-    tent's weight (a lone missing frame is bridged, a gap is not filled)."""
+    tent's weight (a lone missing frame is bridged, a gap is not filled). Tracks without a rate are
+    taken to be at ``fps`` already."""
     from .motion import source_positions
     P, T, K, _ = kp.data.shape
     src = float(kp.fps or fps)
