@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .cleanup import plant_feet
+from .cleanup import plant_feet, unknown_runs
 from .keypoint_formats import CANONICAL
 from .keypoints import resample_keypoints
 from .lifter import lift_mirrored
@@ -209,17 +209,10 @@ def bridge_empty_frames(motion: Motion, seen: Tensor, min_frames: int = 1) -> Mo
         idx = torch.nonzero(seen[p]).flatten()
         if 0 < len(idx) < motion.frames:
             line = interpolate_frames(root[p:p + 1, idx], idx, motion.frames)[0]          # (T, 3)
-            gap = ~seen[p] & (_run_lengths(~seen[p]) >= min_frames)
-            root[p, gap] = line[gap]
+            for a, b in unknown_runs(seen[p]):
+                if b - a >= min_frames:
+                    root[p, a:b] = line[a:b]
     return replace(motion, root_pos=root)
-
-
-def _run_lengths(x: Tensor) -> Tensor:
-    """The length of the run of equal values each element of x (T,) bool is in. -> (T,) long."""
-    change = torch.ones(len(x), dtype=torch.bool)
-    change[1:] = x[1:] != x[:-1]
-    run = torch.cumsum(change, 0) - 1
-    return torch.bincount(run)[run]
 
 
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
