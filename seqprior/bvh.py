@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .motion import Motion
+from .motion import Motion, resample_time, source_positions
 from .rotations import axis_rotation, euler_to_matrix, matrix_to_rot6d, rot6d_to_matrix, rotation_between
 from .skeleton import ASSETS, SKELETON, forward_kinematics, global_to_local, scaled_offsets
 
@@ -352,12 +352,8 @@ def _table_indices(table: RetargetTable, names: list[str]) -> tuple[Tensor, list
 def resample(x: Tensor, src_fps: float, fps: float) -> Tensor:
     """Linear resampling along dim 0: (F, ...) at src_fps -> (T, ...) at fps, same start time."""
     F = x.shape[0]
-    T = int(math.floor((F - 1) * fps / src_fps + 1e-6)) + 1
-    t = torch.arange(T, dtype=torch.float64) * (src_fps / fps)
-    i0 = t.floor().long().clamp(max=F - 1)
-    i1 = (i0 + 1).clamp(max=F - 1)
-    w = (t - i0).to(x.dtype).reshape(T, *([1] * (x.dim() - 1)))
-    return x[i0] * (1 - w) + x[i1] * w
+    T = int(math.floor((F - 1) * fps / src_fps + 1e-6)) + 1                  # no frame past the end
+    return resample_time(x[None], source_positions(F, src_fps, fps, T))[0]
 
 
 def resample_rotations(R: Tensor, src_fps: float, fps: float) -> Tensor:
