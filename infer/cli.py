@@ -14,7 +14,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json")
     ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"))
     ap.add_argument("--focal", type=float, help="focal length in pixels (default: camera.json or a default FOV)")
-    ap.add_argument("--pitch", type=float, default=0.0, help="camera pitch in degrees, > 0 looks up (default level)")
+    ap.add_argument("--pitch", help="camera pitch in degrees, > 0 looks up, or 'auto' (default: "
+                    "camera.json's, else auto: estimated from the feet where they walk on a floor, else level)")
     ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30; other rates than 30 are "
                     "reconstructed at 30 and resampled back)")
     ap.add_argument("--method", choices=("prior", "fit"), default="prior")
@@ -28,11 +29,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    import math
-
     from seqprior.checkpoint import CheckpointError
-    from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_output, resolve_camera, run_method,
-                                    write_output, write_preview)
+    from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_output, parse_pitch, resolve_camera,
+                                    run_method, write_output, write_preview)
     from seqprior.keypoints import KeypointError, read_keypoints
     from seqprior.training import resolve_device
     t0 = time.time()
@@ -42,10 +41,11 @@ def main(argv=None) -> int:
             check_output(args.preview, PREVIEW_SUFFIXES)
         if args.steps is not None and not 1 <= args.steps <= 1000:
             raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")
+        pitch = None if args.pitch is None else parse_pitch(args.pitch)
         if args.fps is not None and not args.fps > 0:
             raise InputError(f"--fps must be positive, got {args.fps}")
         kp = read_keypoints(args.input, fps=args.fps)
-        camera = resolve_camera(args.input, kp, args.image_size, args.focal, math.radians(args.pitch))
+        camera, camera_note = resolve_camera(args.input, kp, args.image_size, args.focal, pitch)
         device = str(resolve_device(args.device))
         motion = run_method(args.method, kp, camera, args.steps, args.seed,
                             str(args.checkpoint) if args.checkpoint else None, device)
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     secs = time.time() - t0
     dur = kp.frames / (kp.fps or 30.0)
     print(f"wrote {args.output}: {motion.batch} person(s), {kp.frames} frames, {args.method}, "
-          f"{secs:.1f} s ({secs / max(dur, 1e-9):.2f} s per second of motion)")
+          f"{secs:.1f} s ({secs / max(dur, 1e-9):.2f} s per second of motion), {camera_note}")
     return 0
 
 

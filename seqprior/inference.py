@@ -3,8 +3,10 @@ methods, and the outputs (USD, npz or json joint positions, preview pictures).""
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,15 +25,37 @@ class InputError(ValueError):
     """Bad input or options; str is one line naming the file and the problem."""
 
 
-def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None, pitch: float = 0.0) -> Camera:
-    """Flags override camera.json (inside an INPUT folder), which overrides sizes stored in the input."""
+def parse_pitch(text: str) -> float | str:
+    """A --pitch value: "auto" or degrees in (-90, 90)."""
+    try:
+        value = text if text == "auto" else float(text)
+    except ValueError:
+        value = None
+    if value is None or (value != "auto" and not -90 < value < 90):
+        raise InputError(f"--pitch must be 'auto' or degrees between -90 and 90, got {text!r}")
+    return value
+
+
+def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
+                   pitch: float | str | None = None) -> tuple[Camera, str]:
+    """Flags override camera.json (inside an INPUT folder), which overrides sizes stored in the input.
+    ``pitch`` in degrees, "auto" (``camera_pitch.estimate_pitch``, level where the 2D does not tell it),
+    or None: camera.json's "pitch" if it has one, else "auto". Returns the camera and a note on its pitch."""
     cam = read_camera_json(input_path) if input_path.is_dir() else None
     cam = cam or {}
     width, height = image_size or (cam.get("width") or kp.width, cam.get("height") or kp.height)
     if not width or not height:
         raise InputError(f"{input_path}: image size unknown: pass --image-size W H or add camera.json")
     f = focal if focal is not None else cam.get("focal")
-    return Camera.from_image(int(width), int(height), f, pitch=pitch)
+    pitch = cam.get("pitch", "auto") if pitch is None else pitch
+    camera = Camera.from_image(int(width), int(height), f, pitch=0.0 if pitch == "auto" else math.radians(pitch))
+    if pitch != "auto":
+        return camera, f"pitch {float(pitch):.1f} deg"
+    from .camera_pitch import estimate_pitch
+    est = estimate_pitch(kp, camera)
+    if est is None:
+        return camera, "level camera (the feet do not show its pitch)"
+    return replace(camera, pitch=est.pitch), f"pitch {math.degrees(est.pitch):.1f} deg estimated from the feet"
 
 
 def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> None:

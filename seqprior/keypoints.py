@@ -131,7 +131,8 @@ def natural_key(s: str) -> list:
 
 
 def read_camera_json(folder: str | Path) -> dict | None:
-    """``FOLDER/camera.json`` -> {"width", "height", "focal" (or None), ...} or None if absent."""
+    """``FOLDER/camera.json`` -> {"width", "height", "focal" (or None), optional "fps" and "pitch" (degrees,
+    > 0 looks up)} or None if absent."""
     path = Path(folder) / "camera.json"
     if not path.is_file():
         return None
@@ -147,6 +148,9 @@ def read_camera_json(folder: str | Path) -> dict | None:
         v = cam.get(key)
         if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or not v > 0):
             raise KeypointError(path, f"{key} must be a positive number, got {v!r}")
+    pitch = cam.get("pitch")
+    if pitch is not None and (not isinstance(pitch, (int, float)) or isinstance(pitch, bool) or not -90 < pitch < 90):
+        raise KeypointError(path, f"pitch must be degrees between -90 and 90, got {pitch!r}")
     cam.setdefault("focal", None)
     return cam
 

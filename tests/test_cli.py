@@ -48,7 +48,7 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
-                                     "bad_preview"])
+                                     "bad_preview", "bad_pitch"])
 def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
@@ -66,6 +66,8 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         (inp / "camera.json").unlink()
     elif problem == "bad_steps":
         extra = ["--steps", "0"]
+    elif problem == "bad_pitch":
+        extra = ["--pitch", "down"]
     elif problem == "bad_preview":
         extra = ["--preview", str(tmp_path / "preview.bmp")]
     code = main([str(inp), "-o", str(out), "--checkpoint", str(tiny_checkpoint), *extra])
