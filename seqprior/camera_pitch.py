@@ -5,13 +5,15 @@ the camera's x axis, so a flat ground that a person crosses in depth comes out a
 y = a + tan(e) z in the assumed gravity-view frame, e the pitch error. Each frame's lowest foot
 keypoint is put at the person's depth (``fit.initial_root``: the 2D body size), a robust line is
 fitted to those heights over depth, the pitch corrected by its angle, and that repeated (the feet's
-positions depend on the pitch). Roll is taken as level: along a straight path a tilt across the image
-and one in depth cannot be told apart.
+positions depend on the pitch). Roll is taken as given.
 
 This needs the feet to travel in depth on one flat floor (a walk or a run that is not only across the
-image). It cannot tell a pitched camera from a person walking up a slope or climbing, so it is opt-in
-(``seqprior-infer --pitch auto``) and answers None where the evidence is weak: too little travel in
-depth, an uncertain slope, or an implausible angle.
+image). It cannot tell a pitched camera from a person walking up a slope or onto a platform (on the
+shared clips' climbing and dance segments about one accepted estimate in four was 4 to 54 degrees
+off), so it is opt-in (``seqprior-infer --pitch auto``; level stays the default) and answers None where
+the evidence is weak: too little travel in depth, no one floor, an uncertain slope, an implausible
+angle. A camera roll it cannot see: along a straight path a tilt across the image and one in depth
+are one slope.
 """
 from __future__ import annotations
 

@@ -21,6 +21,9 @@ OUTPUT_SUFFIXES = (".usda", ".usd", ".usdc", ".npz", ".json")
 PREVIEW_SUFFIXES = (".png", ".gif", ".mp4")
 
 
+PITCH_HINT_DEG = 5.0     # a level camera assumed where the feet show at least this pitch: say so
+
+
 class InputError(ValueError):
     """Bad input or options; str is one line naming the file and the problem."""
 
@@ -40,22 +43,27 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
                    pitch: float | str | None = None) -> tuple[Camera, str]:
     """Flags override camera.json (inside an INPUT folder), which overrides sizes stored in the input.
     ``pitch`` in degrees, "auto" (``camera_pitch.estimate_pitch``, level where the 2D does not tell it),
-    or None: camera.json's "pitch" if it has one, else "auto". Returns the camera and a note on its pitch."""
+    or None: camera.json's "pitch" if it has one, else level (the contract's default; a pitch the feet
+    show clearly is then only named in the note). Returns the camera and a note on its pitch."""
+    from .camera_pitch import estimate_pitch
     cam = read_camera_json(input_path) if input_path.is_dir() else None
     cam = cam or {}
     width, height = image_size or (cam.get("width") or kp.width, cam.get("height") or kp.height)
     if not width or not height:
         raise InputError(f"{input_path}: image size unknown: pass --image-size W H or add camera.json")
     f = focal if focal is not None else cam.get("focal")
-    pitch = cam.get("pitch", "auto") if pitch is None else pitch
-    camera = Camera.from_image(int(width), int(height), f, pitch=0.0 if pitch == "auto" else math.radians(pitch))
-    if pitch != "auto":
-        return camera, f"pitch {float(pitch):.1f} deg"
-    from .camera_pitch import estimate_pitch
+    given = cam.get("pitch") if pitch is None else pitch
+    camera = Camera.from_image(int(width), int(height), f, pitch=0.0 if given in (None, "auto") else math.radians(given))
+    if given not in (None, "auto"):
+        return camera, f"pitch {float(given):.1f} deg"
     est = estimate_pitch(kp, camera)
-    if est is None:
-        return camera, "level camera (the feet do not show its pitch)"
-    return replace(camera, pitch=est.pitch), f"pitch {math.degrees(est.pitch):.1f} deg estimated from the feet"
+    if given == "auto":
+        if est is None:
+            return camera, "level camera (the feet do not show its pitch)"
+        return replace(camera, pitch=est.pitch), f"pitch {math.degrees(est.pitch):.1f} deg estimated from the feet"
+    if est is not None and abs(est.pitch) >= math.radians(PITCH_HINT_DEG):
+        return camera, f"level camera (the feet suggest {math.degrees(est.pitch):.1f} deg: --pitch auto takes it)"
+    return camera, "level camera"
 
 
 def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> None:

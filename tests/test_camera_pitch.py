@@ -1,5 +1,5 @@
 """Camera pitch from the 2D: recovered where the feet cross a floor in depth, refused where they do not,
-and how camera.json / --pitch choose it."""
+and how camera.json / --pitch choose it (level by default)."""
 import json
 import math
 from dataclasses import replace
@@ -78,9 +78,13 @@ def test_camera_json_pitch_flags_and_auto(tmp_path):
     assert flag.pitch == pytest.approx(math.radians(-3.0))
     auto, note = resolve_camera(folder, kp, pitch="auto")
     assert abs(math.degrees(auto.pitch) + 14.0) < 1.0 and "estimated" in note
-    (folder / "camera.json").write_text(json.dumps({"width": 1920, "height": 1080}))
-    level, note = resolve_camera(folder, _seen(_glide(torch.linspace(-2, 2, T), torch.full((T,), 6.0)), cam))
+    (folder / "camera.json").write_text(json.dumps({"width": 1920, "height": 1080, "focal": 1500.0}))
+    level, note = resolve_camera(folder, kp)                                 # no pitch anywhere: level,
+    assert level.pitch == 0.0 and "-13" in note and "--pitch auto" in note   # what the feet show named
+    across = _seen(_glide(torch.linspace(-2, 2, T), torch.full((T,), 6.0)), cam)
+    level, note = resolve_camera(folder, across, pitch="auto")
     assert level.pitch == 0.0 and note.startswith("level")                  # nothing to estimate from
+    assert resolve_camera(folder, _seen(_glide(*TOWARDS), replace(cam, pitch=0.0)))[1] == "level camera"
     (folder / "camera.json").write_text(json.dumps({"width": 1920, "height": 1080, "pitch": 95}))
     with pytest.raises(KeypointError, match="pitch"):
         resolve_camera(folder, kp)
