@@ -14,7 +14,7 @@ import math
 import resource
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -67,13 +67,13 @@ class Case:
 # ------------------------------------------------------------------------------------------- cases
 
 def place_camera(points: Tensor, gen: torch.Generator, width: int = 1920, height: int = 1080,
-                 margin: float = 20.0) -> tuple[Tensor, Camera, float]:
+                 margin: float = 20.0, heights: tuple[float, float] = (1.0, 1.6)) -> tuple[Tensor, Camera, float]:
     """A random static camera before a clip. points (T, N, 3) world (ground y = 0) -> the points in
     the camera's gravity-view frame, the Camera and the ground height there. Heading uniform,
-    height 1-1.6 m, 3.5-6 m from the path's centre (further back if the clip would leave the
+    height in ``heights`` (1-1.6 m), 3.5-6 m from the path's centre (further back if the clip would leave the
     image, with a margin, or come closer than 1.5 m), focal 1.2 x the diagonal, pitched to the body's centre."""
     u = lambda lo, hi: lo + (hi - lo) * float(torch.rand((), generator=gen))  # noqa: E731
-    heading, cam_h, dist = u(-math.pi, math.pi), u(1.0, 1.6), u(3.5, 6.0)
+    heading, cam_h, dist = u(-math.pi, math.pi), u(*heights), u(3.5, 6.0)
     focal = 1.2 * math.hypot(width, height)
     X = points.double() @ yaw_matrix(torch.tensor(heading, dtype=torch.float64)).T
     centre = X.reshape(-1, 3).mean(0)
@@ -92,7 +92,8 @@ def _split_gt(gv: Tensor, sizes: list[int]) -> list[Tensor]:
     return list(torch.split(gv, sizes, dim=1))
 
 
-def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS) -> Clip:
+def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS,
+             heights: tuple[float, float] = (1.0, 1.6)) -> Clip:
     """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle."""
     clip = read_bvh(path)
     pos, glob = bvh_forward_kinematics(clip)
@@ -103,12 +104,13 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
     pos, glob = pos[idx], glob[idx]
     parts = [source_keypoints(pos, clip.names, FORMAT, glob), source_limb_joints(pos, clip.names),
              source_feet(pos, clip.names)]
-    gv, cam, ground = place_camera(torch.cat(parts, 1), gen)
+    gv, cam, ground = place_camera(torch.cat(parts, 1), gen, heights=heights)
     markers, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
     return Clip(path.stem, markers, limbs, feet, cam, ground, fps)
 
 
-def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS) -> list[Clip]:
+def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS,
+                    heights: tuple[float, float] = (1.0, 1.6)) -> list[Clip]:
     """Held-out procedural clips (``seqprior.synthetic``; generator seeded in the validation stream),
     made at 30 fps and resampled to ``fps``."""
     from .data import VALIDATION_SEED_OFFSET
@@ -122,7 +124,7 @@ def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps
     out = []
     for i in range(n):
         parts = [markers[i], pos[i][:, LIMB_IDS], pos[i][:, CONTACT_JOINTS]]
-        gv, cam, ground = place_camera(torch.cat(parts, 1).detach(), gen)
+        gv, cam, ground = place_camera(torch.cat(parts, 1).detach(), gen, heights=heights)
         m, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
         out.append(Clip(f"synthetic_{seed}_{i}", m, limbs, feet, cam, ground, fps))
     return out
@@ -207,6 +209,20 @@ def fit_method(iterations: tuple[int, int] | None = None) -> Method:
     from .fit import FitConfig, fit
     cfg = FitConfig() if iterations is None else FitConfig(iterations=iterations)
     return lambda kp, cam: fit(kp, cam, cfg, generator=torch.Generator().manual_seed(0))
+
+
+def seeing_pitch(method: Method, pitch: str) -> Method:
+    """``method`` given the camera's pitch ("given"), a level camera ("level") or the pitch
+    ``camera_pitch.estimate_pitch`` finds from the 2D, else level ("auto": ``seqprior-infer --pitch auto``)."""
+    if pitch == "given":
+        return method
+    from .camera_pitch import estimate_pitch
+
+    def run(kp, cam: Camera):
+        level = replace(cam, pitch=0.0)
+        est = estimate_pitch(kp, level) if pitch == "auto" else None
+        return method(kp, level if est is None else replace(level, pitch=est.pitch))
+    return run
 
 
 def prior_methods(checkpoint: str | None, steps_list: list[int]) -> dict[str, Method]:
@@ -322,7 +338,8 @@ def write_plots(out: Path, summary: list[dict], scaling: list[dict]) -> None:
 # ------------------------------------------------------------------------------------------- main
 
 def build_clips(args, gen: torch.Generator) -> list[Clip]:
-    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps) if args.synthetic else []
+    heights = tuple(args.camera_height)
+    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights) if args.synthetic else []
     files = sorted(Path(args.bvh).glob("*.bvh")) if Path(args.bvh).is_dir() else []
     if not files:
         print(f"bench: no .bvh files in {args.bvh}", file=sys.stderr)
@@ -332,7 +349,7 @@ def build_clips(args, gen: torch.Generator) -> list[Clip]:
     for f in files[:2] if args.quick else files:
         print(f"bench: loading {f.name}", flush=True)
         try:
-            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps))
+            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps, heights))
         except (BVHError, ValueError) as e:
             print(f"bench: skipping {f.name}: {e}", file=sys.stderr)
     return clips
@@ -353,6 +370,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--max-seconds", type=float, default=10.0, help="seconds per clip, from its middle")
     ap.add_argument("--fps", type=float, default=FPS, help="frame rate the clips are made at (default 30)")
     ap.add_argument("--synthetic", type=int, default=None, help="held-out synthetic clips (default 4, 0 in --quick)")
+    ap.add_argument("--camera-height", type=float, nargs=2, default=(1.0, 1.6), metavar=("LO", "HI"),
+                    help="camera height range in metres (default 1 1.6), aimed at the body's centre")
+    ap.add_argument("--pitch", choices=("given", "level", "auto"), default="given",
+                    help="the methods get the camera's pitch, a level camera, or the pitch estimated from the 2D")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--methods", default="prior,fit", help="which of prior, fit to run")
     ap.add_argument("--steps-list", default="10,50", help="extra prior step counts")
@@ -365,6 +386,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if not args.fps > 0:
         ap.error(f"--fps must be positive, got {args.fps}")
+    if not 0 < args.camera_height[0] <= args.camera_height[1]:
+        ap.error(f"--camera-height needs 0 < LO <= HI, got {args.camera_height}")
     if args.quick:
         args.scenarios, args.scaling, args.steps_list = "clean", "", ""
         args.synthetic = 0 if args.synthetic is None else args.synthetic
@@ -387,6 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         methods.update(prior_methods(args.checkpoint, [int(s) for s in args.steps_list.split(",") if s]))
     if "fit" in wanted:
         methods["fit"] = fit_method()
+    methods = {name: seeing_pitch(m, args.pitch) for name, m in methods.items()}
     clips = build_clips(args, gen)
     if not clips or not methods:
         print("bench: nothing to run (no clips or no methods)", file=sys.stderr)

@@ -92,3 +92,17 @@ def test_camera_json_pitch_flags_and_auto(tmp_path):
     for bad in ("down", "90", "nan"):
         with pytest.raises(InputError, match="--pitch"):
             parse_pitch(bad)
+
+
+def test_bench_cameras_and_the_pitch_the_methods_see():
+    from seqprior.bench import place_camera, seeing_pitch
+    cam = Camera.from_image(1920, 1080, 1500.0, pitch=math.radians(-14.0))
+    kp = _seen(_glide(*TOWARDS), cam)
+    seen = {}
+    for mode in ("given", "level", "auto"):
+        seeing_pitch(lambda k, c, mode=mode: seen.__setitem__(mode, c.pitch), mode)(kp, cam)
+    assert seen["given"] == cam.pitch and seen["level"] == 0.0 and abs(math.degrees(seen["auto"]) + 14.0) < 1.0
+    body = _glide(*TOWARDS).fk()[0][0]                                       # (T, 22, 3) around y = -0.57
+    body = body - torch.tensor([0.0, body[..., 1].min(), 0.0])                # feet on y = 0
+    _, high, ground = place_camera(body, torch.Generator().manual_seed(0), heights=(2.5, 2.5))
+    assert ground == -2.5 and high.pitch < math.radians(-10)                  # aimed down at the body
