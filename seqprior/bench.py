@@ -66,8 +66,11 @@ class Case:
 
 # ------------------------------------------------------------------------------------------- cases
 
+CAMERA_HEIGHTS = (1.0, 1.6)      # metres: the benchmark's cameras (``--camera-height``)
+
+
 def place_camera(points: Tensor, gen: torch.Generator, width: int = 1920, height: int = 1080,
-                 margin: float = 20.0, heights: tuple[float, float] = (1.0, 1.6)) -> tuple[Tensor, Camera, float]:
+                 margin: float = 20.0, heights: tuple[float, float] = CAMERA_HEIGHTS) -> tuple[Tensor, Camera, float]:
     """A random static camera before a clip. points (T, N, 3) world (ground y = 0) -> the points in
     the camera's gravity-view frame, the Camera and the ground height there. Heading uniform,
     height in ``heights`` (1-1.6 m), 3.5-6 m from the path's centre (further back if the clip would leave the
@@ -93,7 +96,7 @@ def _split_gt(gv: Tensor, sizes: list[int]) -> list[Tensor]:
 
 
 def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS,
-             heights: tuple[float, float] = (1.0, 1.6)) -> Clip:
+             heights: tuple[float, float] = CAMERA_HEIGHTS) -> Clip:
     """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle."""
     clip = read_bvh(path)
     pos, glob = bvh_forward_kinematics(clip)
@@ -110,7 +113,7 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
 
 
 def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS,
-                    heights: tuple[float, float] = (1.0, 1.6)) -> list[Clip]:
+                    heights: tuple[float, float] = CAMERA_HEIGHTS) -> list[Clip]:
     """Held-out procedural clips (``seqprior.synthetic``; generator seeded in the validation stream),
     made at 30 fps and resampled to ``fps``."""
     from .data import VALIDATION_SEED_OFFSET
@@ -370,7 +373,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--max-seconds", type=float, default=10.0, help="seconds per clip, from its middle")
     ap.add_argument("--fps", type=float, default=FPS, help="frame rate the clips are made at (default 30)")
     ap.add_argument("--synthetic", type=int, default=None, help="held-out synthetic clips (default 4, 0 in --quick)")
-    ap.add_argument("--camera-height", type=float, nargs=2, default=(1.0, 1.6), metavar=("LO", "HI"),
+    ap.add_argument("--camera-height", type=float, nargs=2, default=CAMERA_HEIGHTS, metavar=("LO", "HI"),
                     help="camera height range in metres (default 1 1.6), aimed at the body's centre")
     ap.add_argument("--pitch", choices=("given", "level", "auto"), default="given",
                     help="the methods get the camera's pitch, a level camera, or the pitch estimated from the 2D")

@@ -24,7 +24,8 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .keypoint_formats import CANONICAL
+from .fit import initial_root
+from .keypoint_formats import CANONICAL, load_format
 from .keypoints import Keypoints
 
 FOOT_KEYPOINTS = tuple(CANONICAL.index(n) for n in ("LAnkle", "RAnkle", "LHeel", "RHeel", "LBigToe", "RBigToe",
@@ -33,7 +34,7 @@ FOOT_KEYPOINTS = tuple(CANONICAL.index(n) for n in ("LAnkle", "RAnkle", "LHeel",
 
 @dataclass(frozen=True)
 class PitchConfig:
-    iterations: int = 3              # line fits, each at the pitch the one before gave
+    iterations: int = 3              # line fits (>= 1), each at the pitch the one before gave
     sigma_m: float = 0.05            # robust (Geman-McClure) scale of the foot heights about the line
     min_depth_span: float = 1.0      # metres of depth the lowest foot must cover (5th to 95th percentile)
     min_frames: int = 10             # frames with a foot keypoint and a depth
@@ -55,8 +56,6 @@ class PitchEstimate:
 def lowest_feet(kp: Keypoints, camera: Camera) -> tuple[Tensor, Tensor]:
     """Each frame's lowest foot keypoint placed at the person's depth from its 2D size, in the camera's
     gravity-view frame. Returns points (P, T, 3) and valid (P, T) (a foot keypoint and a torso seen)."""
-    from .fit import initial_root
-    from .keypoint_formats import load_format
     can = kp.canonical().float()                                                  # (P, T, 25, 3)
     root, valid = initial_root(kp.data.float(), load_format(kp.format), camera)   # (P, T, 3), (P, T)
     forward = camera.R_c2w(torch.float32)[:, 2]                                   # optical axis in the world
@@ -90,8 +89,8 @@ def robust_line(z: Tensor, y: Tensor, sigma: float, iterations: int = 10) -> tup
 def estimate_pitch(kp: Keypoints, camera: Camera, cfg: PitchConfig = PitchConfig()) -> PitchEstimate | None:
     """The camera pitch that makes the feet of every track walk on one level line, starting from
     ``camera.pitch``; None where the 2D does not tell it (see the module docstring)."""
-    pitch, se = camera.pitch, math.inf
-    for _ in range(cfg.iterations):
+    pitch = camera.pitch
+    for _ in range(max(cfg.iterations, 1)):
         points, valid = lowest_feet(kp, replace(camera, pitch=pitch))
         p = points[valid]                                                         # (N, 3)
         if len(p) < cfg.min_frames:
