@@ -14,8 +14,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json")
     ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"))
     ap.add_argument("--focal", type=float, help="focal length in pixels (default: camera.json or a default FOV)")
-    ap.add_argument("--pitch", metavar="DEG|auto", help="camera pitch in degrees, > 0 looks up, or 'auto': estimated from the feet "
-                    "where they cross a floor in depth, else level (default: camera.json's, else level)")
+    ap.add_argument("--pitch", metavar="DEG|auto", help="camera pitch in degrees, > 0 looks up, or 'auto': "
+                    "estimated from the feet where they cross a floor in depth, else level (default: "
+                    "camera.json's, else level)")
     ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30; other rates than 30 are "
                     "reconstructed at 30 and resampled back)")
     ap.add_argument("--method", choices=("prior", "fit"), default="prior")

@@ -342,7 +342,8 @@ def write_plots(out: Path, summary: list[dict], scaling: list[dict]) -> None:
 
 def build_clips(args, gen: torch.Generator) -> list[Clip]:
     heights = tuple(args.camera_height)
-    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights) if args.synthetic else []
+    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights) \
+        if args.synthetic else []
     files = sorted(Path(args.bvh).glob("*.bvh")) if Path(args.bvh).is_dir() else []
     if not files:
         print(f"bench: no .bvh files in {args.bvh}", file=sys.stderr)

@@ -53,8 +53,9 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
         raise InputError(f"{input_path}: image size unknown: pass --image-size W H or add camera.json")
     f = focal if focal is not None else cam.get("focal")
     given = cam.get("pitch") if pitch is None else pitch
-    camera = Camera.from_image(int(width), int(height), f, pitch=0.0 if given in (None, "auto") else math.radians(given))
-    if given not in (None, "auto"):
+    fixed = given not in (None, "auto")
+    camera = Camera.from_image(int(width), int(height), f, pitch=math.radians(given) if fixed else 0.0)
+    if fixed:
         return camera, f"pitch {float(given):.1f} deg"
     est = estimate_pitch(kp, camera)
     if given == "auto":
