@@ -106,3 +106,15 @@ def test_bench_cameras_and_the_pitch_the_methods_see():
     body = body - torch.tensor([0.0, body[..., 1].min(), 0.0])                # feet on y = 0
     _, high, ground = place_camera(body, torch.Generator().manual_seed(0), heights=(2.5, 2.5))
     assert ground == -2.5 and high.pitch < math.radians(-10)                  # aimed down at the body
+
+
+def test_cli_pitch_auto_and_its_note(tmp_path, tiny_checkpoint, capsys):
+    from infer.cli import main
+    cam = Camera.from_image(1920, 1080, 1500.0, pitch=math.radians(-14.0))
+    folder = tmp_path / "walk"
+    write_openpose_folder(folder, _seen(_glide(*TOWARDS), cam), {"width": 1920, "height": 1080, "focal": 1500.0})
+    args = ["--checkpoint", str(tiny_checkpoint), "--steps", "2", "--device", "cpu"]
+    assert main([str(folder), "-o", str(tmp_path / "a.npz"), "--pitch", "auto", *args]) == 0
+    assert "deg estimated from the feet" in capsys.readouterr().out
+    assert main([str(folder), "-o", str(tmp_path / "b.npz"), *args]) == 0
+    assert "level camera (the feet suggest -13" in capsys.readouterr().out
