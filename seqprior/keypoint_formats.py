@@ -18,13 +18,13 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
-from .skeleton import ASSETS, JOINT_NAMES
+from .skeleton import ASSETS, JOINT_NAMES, NamedOffsets
 
 FORMATS = ("body25", "coco18", "coco17", "mediapipe33")
 
 
 @dataclass(frozen=True)
-class KeypointFormat:
+class KeypointFormat(NamedOffsets):
     name: str
     names: tuple[str, ...]
     joints: tuple[int, ...]                              # per keypoint: skeleton joint index
@@ -35,13 +35,6 @@ class KeypointFormat:
     @property
     def num_keypoints(self) -> int:
         return len(self.names)
-
-    def index(self, name: str) -> int:
-        return self.names.index(name)
-
-    def offsets_tensor(self, dtype=torch.float32, device=None) -> Tensor:
-        """(K, 3) marker offsets."""
-        return torch.tensor(self.offsets, dtype=dtype, device=device)
 
 
 @lru_cache(maxsize=None)

@@ -18,8 +18,22 @@ if not (ASSETS / "skeleton.json").exists():  # installed non-editable: assets ar
     ASSETS = Path(__file__).resolve().parent / "assets"
 
 
+class NamedOffsets:
+    """A table of names, each with an offset in metres (``names``, ``offsets`` fields of the dataclass
+    it is mixed into): a skeleton's bones, a keypoint format's markers."""
+    names: tuple[str, ...]
+    offsets: tuple[tuple[float, float, float], ...]
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def offsets_tensor(self, dtype=torch.float32, device=None) -> Tensor:
+        """(N, 3) offsets."""
+        return torch.tensor(self.offsets, dtype=dtype, device=device)
+
+
 @dataclass(frozen=True)
-class SkeletonDef:
+class SkeletonDef(NamedOffsets):
     names: tuple[str, ...]
     parents: tuple[int, ...]
     offsets: tuple[tuple[float, float, float], ...]
@@ -33,13 +47,6 @@ class SkeletonDef:
     @property
     def num_joints(self) -> int:
         return len(self.names)
-
-    def index(self, name: str) -> int:
-        return self.names.index(name)
-
-    def offsets_tensor(self, dtype=torch.float32, device=None) -> Tensor:
-        """(J, 3) rest offsets."""
-        return torch.tensor(self.offsets, dtype=dtype, device=device)
 
 
 @lru_cache(maxsize=None)
