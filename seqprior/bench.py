@@ -215,16 +215,14 @@ def fit_method(iterations: tuple[int, int] | None = None) -> Method:
 
 
 def seeing_pitch(method: Method, pitch: str) -> Method:
-    """``method`` given the camera's pitch ("given"), a level camera ("level") or the pitch
-    ``camera_pitch.estimate_pitch`` finds from the 2D, else level ("auto": ``seqprior-infer --pitch auto``)."""
+    """``method`` given the camera's pitch ("given"), a level camera ("level") or the pitch found from the
+    2D, else level ("auto": ``camera_pitch.with_estimated_pitch``, as ``seqprior-infer --pitch auto``)."""
     if pitch == "given":
         return method
-    from .camera_pitch import estimate_pitch
+    from .camera_pitch import with_estimated_pitch
 
     def run(kp, cam: Camera):
-        level = replace(cam, pitch=0.0)
-        est = estimate_pitch(kp, level) if pitch == "auto" else None
-        return method(kp, level if est is None else replace(level, pitch=est.pitch))
+        return method(kp, with_estimated_pitch(kp, cam)[0] if pitch == "auto" else replace(cam, pitch=0.0))
     return run
 
 

@@ -106,3 +106,12 @@ def estimate_pitch(kp: Keypoints, camera: Camera, cfg: PitchConfig = PitchConfig
     if se > math.radians(cfg.max_se_deg) or abs(pitch) > math.radians(cfg.max_abs_deg) or on_line < cfg.min_on_line:
         return None
     return PitchEstimate(pitch, se, span, len(p), on_line)
+
+
+def with_estimated_pitch(kp: Keypoints, camera: Camera) -> tuple[Camera, PitchEstimate | None]:
+    """What ``seqprior-infer --pitch auto`` does: ``camera`` made level, then given the pitch that
+    ``estimate_pitch`` finds from there, or left level where it refuses. Returns the camera and the
+    estimate (None: refused)."""
+    level = replace(camera, pitch=0.0)
+    est = estimate_pitch(kp, level)
+    return (level if est is None else replace(level, pitch=est.pitch)), est

@@ -6,7 +6,6 @@ import json
 import math
 import os
 import uuid
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,7 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     ``pitch`` in degrees, "auto" (``camera_pitch.estimate_pitch``, level where the 2D does not tell it),
     or None: camera.json's "pitch" if it has one, else level (the contract's default; a pitch the feet
     show clearly is then only named in the note). Returns the camera and a note on its pitch."""
-    from .camera_pitch import estimate_pitch
+    from .camera_pitch import with_estimated_pitch
     cam = read_camera_json(input_path) if input_path.is_dir() else None
     cam = cam or {}
     width, height = image_size or (cam.get("width") or kp.width, cam.get("height") or kp.height)
@@ -57,11 +56,11 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     camera = Camera.from_image(int(width), int(height), f, pitch=math.radians(given) if fixed else 0.0)
     if fixed:
         return camera, f"pitch {float(given):.1f} deg"
-    est = estimate_pitch(kp, camera)
+    auto, est = with_estimated_pitch(kp, camera)
     if given == "auto":
         if est is None:
-            return camera, "level camera (the feet do not show its pitch)"
-        return replace(camera, pitch=est.pitch), f"pitch {math.degrees(est.pitch):.1f} deg estimated from the feet"
+            return auto, "level camera (the feet do not show its pitch)"
+        return auto, f"pitch {math.degrees(est.pitch):.1f} deg estimated from the feet"
     if est is not None and abs(est.pitch) >= math.radians(PITCH_HINT_DEG):
         return camera, f"level camera (the feet suggest {math.degrees(est.pitch):.1f} deg: --pitch auto takes it)"
     return camera, "level camera"
