@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from .keypoint_formats import FORMATS, load_format, to_canonical
+from .motion import source_positions
 
 MIN_CONFIDENCE = 0.05          # below this a keypoint counts as missing
 OPENPOSE_LENGTHS = {75: "body25", 54: "coco18"}
@@ -65,7 +66,6 @@ def resample_keypoints(kp: Keypoints, fps: float) -> Keypoints:
     where the keypoint is seen; it is missing where the frames that saw it hold less than half the
     tent's weight (a lone missing frame is bridged, a gap is not filled). Tracks without a rate are
     taken to be at ``fps`` already."""
-    from .motion import source_positions
     P, T, K, _ = kp.data.shape
     src = float(kp.fps or fps)
     pos = source_positions(T, src, fps)                                          # (N,) in input frames
