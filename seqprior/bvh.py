@@ -429,6 +429,15 @@ def solve_rotations(target: Tensor, root_rot: Tensor | None, root: Tensor, src_r
     return torch.stack(glob, 1), torch.stack(pos, 1)
 
 
+def reaimed_rotations(pos: Tensor, glob: Tensor, scales: Tensor) -> Tensor:
+    """Local rotations (B, T, 22, 3, 3) whose FK puts the bones of ``scales`` (B, 4) through the joints
+    ``pos`` (B, T, 22, 3): the global rotations ``glob`` (B, T, 22, 3, 3) each turned the least way
+    that aims its bone (``solve_rotations``, twists kept; the root by its hips and spine)."""
+    rot = [global_to_local(solve_rotations(pos[i].double(), None, pos[i, :, 0].double(), glob[i].double(),
+                                           scaled_offsets(scales[i].double()))[0]) for i in range(pos.shape[0])]
+    return torch.stack(rot).to(glob.dtype)
+
+
 def flat_foot_heights(scales: Tensor) -> Tensor:
     """Height above the ground of each contact joint when the feet are flat, (..., 4) for scales (..., 4):
     the lowest contact joint sits at ``sole_height``, the others at their rest height above it."""

@@ -26,7 +26,7 @@ from .keypoints import resample_keypoints
 from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion, interpolate_frames, resample_motion, same_rate, smooth_in_time
-from .skeleton import NUM_JOINTS, SKELETON, global_to_local, scaled_offsets
+from .skeleton import NUM_JOINTS, SKELETON
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
 
@@ -57,6 +57,10 @@ class ReconstructConfig:
                                      # of those WA 67.8 -> 67.0 clean, 4x (this) 65.8, 8x 64.9 but 100.7
                                      # with the legs hidden; accel error 7.62 -> 7.28 -> 6.95 -> 6.66)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
+    refine_bones: bool = False       # the refinement's last stage on bone directions (``bone_refinement``), with
+    refine_bone_anchor: float = 0.05  # this anchor per bone: 2.5 x faster (40 s clip: 0.55 vs 1.4 s) and PA 0-1.4
+                                     # mm lower, but WA often worse (the benchmark's held-out 4 s cases: clean
+                                     # 58.6 -> 65.2, frames missing 64.2 -> 77.3; `walk_legs_hidden` 79 -> 106)
     refine_sigma_m: float = 0.085    # the refinement's robust scale of the 2D residual (``FitConfig.sigma_m``;
                                      # 12 held-out segments, four scenarios: 0.06 / 0.085 / 0.12 m, mean PA
                                      # 47.3 / 47.2 / 48.0, WA 78.1 / 80.0 / 85.3, hidden joints 105.0 / 103.7
@@ -185,17 +189,12 @@ def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 
     bone's rotation, twists kept), so bone lengths stay. The root position stays; the root orientation is
     re-aimed through the moved hips and spine like any joint (8 benchmark clips: PA 39.4 -> 38.0 mm clean,
     50.5 -> 48.8 with frames missing). Gravity-view motion in, gravity-view motion out."""
-    from .bvh import solve_rotations
+    from .bvh import reaimed_rotations
     pos, glob = motion.fk()                                                      # (P, T, 22, 3), (P, T, 22, 3, 3)
     seen = targets.weight.to(pos)
     w = (mix * seen + mix_hidden * (1 - seen))[..., None]
     goal = pos[..., :1, :] + w * targets.joints.to(pos) + (1 - w) * (pos - pos[..., :1, :])
-    rot = []
-    for i in range(motion.batch):
-        g, _ = solve_rotations(goal[i].double(), None, motion.root_pos[i].double(),
-                               glob[i].double(), scaled_offsets(motion.scales[i].double()))
-        rot.append(global_to_local(g).to(motion.rot.dtype))
-    return replace(motion, rot=torch.stack(rot))
+    return replace(motion, rot=reaimed_rotations(goal, glob, motion.scales).to(motion.rot.dtype))
 
 
 def bridge_empty_frames(motion: Motion, seen: Tensor, min_frames: int = 1) -> Motion:
@@ -224,10 +223,11 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
                       stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
+                      bone_directions=cfg.refine_bones,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
-    anchor = cfg.refine_anchor
+    anchor = cfg.refine_bone_anchor if cfg.refine_bones else cfg.refine_anchor
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
 
 

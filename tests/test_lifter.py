@@ -124,8 +124,6 @@ def test_joint_target_penalty_zero_at_target_and_finite_gradient():
 
 
 def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_path):
-    from dataclasses import replace
-
     from seqprior.checkpoint import save_checkpoint
     from seqprior.reconstruct import ReconstructConfig, lift_targets, observation_rays
     from tests.test_prior import _keypoints
@@ -141,22 +139,35 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     rays, vis = observation_rays(kp.canonical().float(), cam)
     targets = lift_targets(prior, rays, vis, joint_visibility(vis.clamp(0, 1)), ReconstructConfig())
     assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
+    rot, bones = (_distances_to_the_lifter(prior, kp, cam, targets, b) for b in (False, True))
+    assert rot[1] < 0.8 * rot[0], rot
+    # on bone directions (no pose terms there) the unpulled result starts nearer (0.309 m) and the pull
+    # ends where the rotations' does (0.264 vs 0.260: the random lifter's joints are not all reachable)
+    assert bones[1] < bones[0] - 0.03 and bones[1] < rot[1] + 0.01, (rot, bones)
+
+
+def _distances_to_the_lifter(prior, kp, cam, targets, bones: bool) -> list[float]:
+    """Mean distance of the reconstruction's seen root-relative joints to the lifter's, without and
+    with the pull (``lift_weight`` 0 and 200), refined on rotations or on bone directions."""
+    from dataclasses import replace
+
+    from seqprior.reconstruct import ReconstructConfig
     dist = []
     for w in (0.0, 200.0):
         # with the pose terms and the 2D's robust scale (40 px on this camera: 0.174 m at the person) as when
         # the bound was set: without the pose terms the unpulled result starts closer to the random lifter's
         # joints (0.306 vs 0.329 m), at 0.085 m too (0.320), and the pulled one ends the same (0.260)
         cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40, refine_pose_terms=True,
-                      refine_sigma_m=0.174)
+                      refine_sigma_m=0.174, refine_bones=bones)
         out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
         assert torch.isfinite(out.joint_positions()).all()
         j = out.fk()[0].detach()
         # compare in the gravity view (world differs by a vertical shift only): root-relative joints
         d = ((j - j[..., :1, :]) - targets.joints).norm(dim=-1)[0, [0, 1, 2, 3, 4, 6, 7, 8, 9]]
         dist.append(float(d.mean()))
-    assert dist[1] < 0.8 * dist[0]
     again = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
     assert torch.equal(again.joint_positions(), out.joint_positions())
+    return dist
 
 
 def test_blend_with_targets_reaches_reachable_joints_and_keeps_what_is_unseen():
