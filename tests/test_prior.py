@@ -1,4 +1,5 @@
 """The Prior API: deterministic sampling, inpainting keeps what is known, reconstruction of any length."""
+import pytest
 import torch
 
 from seqprior import Camera, Prior
@@ -43,12 +44,15 @@ def _keypoints(frames: int, persons: int = 1):
     return Keypoints(kp.float(), "body25", 30.0, 1280, 720, "test"), cam
 
 
-def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint):
+@pytest.mark.parametrize("bones", [False, True])
+def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint, bones):
+    from seqprior.reconstruct import ReconstructConfig
     prior = Prior.load(tiny_checkpoint)
+    cfg = ReconstructConfig(refine_bones=bones)
     for frames in (1, 37):
         kp, cam = _keypoints(frames, persons=2)
         kp.data[:, frames // 2] = 0                       # a frame without detection
-        out = prior.reconstruct(kp, cam, steps=2, seed=0)
+        out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
         assert out.batch == 2 and out.frames == frames
         assert torch.isfinite(out.joint_positions()).all()
         assert out.camera_height is not None and out.camera_height > 0
