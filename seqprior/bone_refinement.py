@@ -28,7 +28,7 @@ from .ground import estimate_ground, foot_clearance
 from .keypoint_formats import KeypointFormat
 from .motion import Motion
 from .rotations import matrix_to_rot6d, rot6d_to_matrix
-from .skeleton import NUM_JOINTS, PARENTS, SKELETON
+from .skeleton import NUM_JOINTS, PARENTS, scaled_offsets
 
 
 ROOT_ANCHOR = 4.0   # the anchor on the root orientation's 6D, in bones' worth (1: 12 held-out 4 s segments, WA
@@ -53,18 +53,9 @@ def unit(v: Tensor) -> Tensor:
     return v * v.square().sum(-1, keepdim=True).clamp(min=1e-12).rsqrt()
 
 
-@lru_cache(maxsize=None)
-def _rest_bones() -> tuple[Tensor, Tensor]:
-    """Rest lengths (21,) of the bones ending at joints 1..21 and their scale groups (21,)."""
-    return (SKELETON.offsets_tensor(torch.float64)[1:].square().sum(-1).sqrt(),
-            torch.tensor(SKELETON.joint_group[1:]))
-
-
 def bone_lengths(scales: Tensor) -> Tensor:
-    """(B, 4) bone scales -> (B, 21) lengths of the bones ending at joints 1..21, in metres
-    (``scaled_offsets``' lengths, from cached rest lengths: this runs at every step)."""
-    rest, group = _rest_bones()
-    return rest.to(scales) * scales[:, :1] * scales[:, group]
+    """(B, 4) bone scales -> (B, 21) lengths of the bones ending at joints 1..21, in metres."""
+    return scaled_offsets(scales)[:, 1:].square().sum(-1).sqrt()
 
 
 def body_directions(start: Motion) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -114,6 +105,7 @@ def fit_bones(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, star
     ground = estimate_ground(pos0, None, start.scales)
     params = [p.requires_grad_(True) for p in (root, r6, dirs, logits, ground)]
     aw = torch.as_tensor(anchor_weight, dtype=kp.dtype).expand(*pos0.shape[:3])     # (B, T, 22)
+    # the feet's clearance at the start's scales, once (the rotations' stage recomputes it every step)
     clearance, norm, fps = foot_clearance(start.scales), kp[..., 2].sum().clamp(min=1.0), float(start.fps)
 
     def body() -> tuple[Tensor, Tensor, Tensor, Tensor]:
