@@ -90,6 +90,9 @@ class FitConfig:
                                                 # (keypoint_formats.calibrated), not by ours
     bone_directions: bool = False               # with an init: stage 2 on bone directions
                                                 # (``bone_refinement.fit_bones``) instead of rotations
+    relinearise: int = 0                        # > 0: stage 2's points from a first-order model of FK, rebuilt
+                                                # at growing intervals of at most this many steps
+                                                # (``linearised_refinement``); 0: exact FK at every step
     keep_detail: bool = False                   # with an init: the keyframes' changes are spread onto
                                                 # the init's every frame (``correction_from_keyframes``)
                                                 # instead of interpolating the keyframes themselves
@@ -355,10 +358,11 @@ def floor_penalty(joints: Tensor, ground: Tensor, clearance: Tensor, tau: float)
 
 
 def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales: Tensor, ground: Tensor,
-                  fps: float) -> Tensor:
+                  fps: float, clearance: Tensor | None = None) -> Tensor:
     """Every stage-2 term but the data and the anchor. pos (B, T, 22, 3), local (B, T, 22, 3, 3),
-    r6 (B, T, 22, 6), scales (B, 4), ground (B,) -> scalar. Terms weighted 0 are not computed (the
-    refinement turns the pose terms off: its anchor to the prior's poses stands in for them)."""
+    r6 (B, T, 22, 6), scales (B, 4), ground (B,), the feet's clearance (B, 4) (None: from the scales)
+    -> scalar. Terms weighted 0 are not computed (the refinement turns the pose terms off: its anchor
+    to the prior's poses stands in for them)."""
     total = pos.new_zeros(())
     if cfg.w_vel or cfg.w_acc:
         vel, acc = smoothness(pos, fps)
@@ -368,7 +372,8 @@ def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales
              (cfg.w_limits, lambda: hinge_penalty(local)),
              (cfg.w_scale, lambda: torch.log(scales[:, 1:]).square().sum(-1).mean()),
              (cfg.w_upright, lambda: (1 - local[:, :, 0, 1, 1]).mean()),
-             (cfg.w_floor, lambda: floor_penalty(pos, ground, foot_clearance(scales), cfg.floor_tau)))
+             (cfg.w_floor, lambda: floor_penalty(pos, ground, foot_clearance(scales) if clearance is None else clearance,
+                                                 cfg.floor_tau)))
     return sum((w * term() for w, term in terms if w), total)
 
 
@@ -397,6 +402,9 @@ def fit_all(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, fps: f
             sigma_px: Tensor) -> Motion:
     """Stage 2: everything, with the temporal terms. ``start`` gives the initial values (gravity-view);
     sigma_px (B,) the robust scale per person."""
+    if cfg.relinearise > 0:
+        from .linearised_refinement import fit_all_linearised     # deferred: it builds on this module's terms
+        return fit_all_linearised(kp, fmt, cam, cfg, fps, start, anchor, anchor_weight, targets, sigma_px)
     root = start.root_pos.clone().requires_grad_(True)
     r6 = matrix_to_rot6d(start.rot).clone().requires_grad_(True)
     logits = _scale_logits(start.scales).requires_grad_(True)

@@ -61,6 +61,13 @@ class ReconstructConfig:
     refine_bone_anchor: float = 0.05  # this anchor per bone: 2.5 x faster (40 s clip: 0.55 vs 1.4 s) and PA 0-1.4
                                      # mm lower, but WA often worse (the benchmark's held-out 4 s cases: clean
                                      # 58.6 -> 65.2, frames missing 64.2 -> 77.3; `walk_legs_hidden` 79 -> 106)
+    refine_relinearise: int = 16     # > 0: the last stage's points from a first-order model of FK, rebuilt
+                                     # at growing intervals of at most this many steps
+                                     # (``linearised_refinement``; 14 rebuilds in 100 steps); 0: exact FK
+                                     # at every step. Refines the 40 s clip in 0.65 instead of 1.45 s, as
+                                     # accurate (benchmark's held-out 4 s cases, clean PA / WA 41.2 / 58.6
+                                     # -> 40.9 / 58.2 mm, frames missing WA 64.2 -> 65.8, hidden joints
+                                     # 107.2 -> 107.7)
     refine_sigma_m: float = 0.085    # the refinement's robust scale of the 2D residual (``FitConfig.sigma_m``;
                                      # 12 held-out segments, four scenarios: 0.06 / 0.085 / 0.12 m, mean PA
                                      # 47.3 / 47.2 / 48.0, WA 78.1 / 80.0 / 85.3, hidden joints 105.0 / 103.7
@@ -223,7 +230,7 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
                       stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
-                      bone_directions=cfg.refine_bones,
+                      bone_directions=cfg.refine_bones, relinearise=cfg.refine_relinearise,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
