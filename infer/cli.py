@@ -3,6 +3,7 @@ Thin: parses flags and calls the library. Bad input: one line on stderr, exit 2,
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -63,5 +64,15 @@ def main(argv=None) -> int:
     return 0
 
 
+def run() -> None:
+    """The console entry point: ``main``, then exit without tearing the interpreter down. Every output
+    is written and closed by then; what the teardown does (collecting torch's and USD's objects one by
+    one) took 0.3-0.45 s per run, about a seventh of a 40 s clip's whole reconstruction."""
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -87,3 +87,20 @@ def test_main_job_on_shipped_example(tmp_path):
     assert joints.shape[:2] == (1, gt["joints"].shape[0])
     feet = joints[0][:, [7, 8, 10, 11], 1]
     assert feet.min() > -0.05                              # ground at y = 0, nothing far below it
+
+
+def test_console_entry_exits_with_its_outputs_whole(openpose_dir, tmp_path, tiny_checkpoint):
+    """``run`` ends the process without the interpreter's teardown: the USD and the last line must be
+    complete by then, and bad input still exits 2 with its one line."""
+    import subprocess
+    import sys
+    out = tmp_path / "out.usda"
+    cmd = [sys.executable, "-m", "infer.cli", str(openpose_dir), "-o", str(out), "--checkpoint",
+           str(tiny_checkpoint), "--steps", "2", "--device", "cpu"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().startswith(f"wrote {out}")
+    assert read_usd_joints(out).shape == (1, 20, 22, 3)
+    bad = subprocess.run(cmd[:3] + [str(tmp_path / "nope")] + cmd[4:], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stderr.strip().startswith("seqprior-infer: error:")
+    assert len(bad.stderr.strip().splitlines()) == 1
