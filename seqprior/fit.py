@@ -88,8 +88,6 @@ class FitConfig:
                                                 # scratch: hidden joints worse, so 0 there)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
-    bone_directions: bool = False               # with an init: stage 2 on bone directions
-                                                # (``bone_refinement.fit_bones``) instead of rotations
     relinearise: int = 0                        # > 0: stage 2's points from a first-order model of FK, rebuilt
                                                 # at growing intervals of at most this many steps
                                                 # (``linearised_refinement``); 0: exact FK at every step
@@ -511,11 +509,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         start = replace(init, root_pos=init.root_pos + shift, scales=scales)
         anchor = start
     anchor_weight, targets = _per_frame_at(anchor_weight, targets, idx)
-    if init is not None and cfg.bone_directions:
-        from .bone_refinement import fit_bones       # deferred: it builds on this module's terms
-        gv = fit_bones(obs, fmt, cam, cfg, start, anchor_weight, targets, sigma_px)
-    else:
-        gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets, sigma_px)
+    gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets, sigma_px)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out
     if init is not None and cfg.keep_detail:
         gv = correction_from_keyframes(replace(d, fps=fps), gv, idx)

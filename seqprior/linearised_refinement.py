@@ -24,7 +24,6 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
-from .bone_refinement import point_matrix
 from .camera import Camera
 from .fit import (FitConfig, JointTargets, _adam, _regularisers, _scale_logits, _scales, joint_target_penalty,
                   reprojection)
@@ -38,10 +37,14 @@ from .skeleton import NUM_JOINTS, PARENTS, SKELETON, forward_kinematics, scaled_
 @lru_cache(maxsize=None)
 def chain_matrix(on: tuple[int, ...]) -> Tensor:
     """(22 + K, 22): C[k, a] = 1 where joint a lies on the chain from the root to point k, that point
-    included: the 22 joints first, then markers riding on the joints ``on`` (K,). The joints after the
-    root are the ends of ``bone_refinement.point_matrix``'s bones."""
-    M = point_matrix(list(on))
-    return torch.cat([torch.ones(M.shape[0], 1), M], 1)
+    included: the 22 joints first, then markers riding on the joints ``on`` (K,)."""
+    C = torch.zeros(NUM_JOINTS, NUM_JOINTS)
+    for j in range(NUM_JOINTS):
+        k = j
+        while k >= 0:
+            C[j, k] = 1.0
+            k = PARENTS[k]
+    return torch.cat([C, C[list(on)]])
 
 
 def turn_parts(r6: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:

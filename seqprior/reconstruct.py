@@ -57,10 +57,6 @@ class ReconstructConfig:
                                      # of those WA 67.8 -> 67.0 clean, 4x (this) 65.8, 8x 64.9 but 100.7
                                      # with the legs hidden; accel error 7.62 -> 7.28 -> 6.95 -> 6.66)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
-    refine_bones: bool = False       # the refinement's last stage on bone directions (``bone_refinement``), with
-    refine_bone_anchor: float = 0.05  # this anchor per bone: 2.5 x faster (40 s clip: 0.55 vs 1.4 s) and PA 0-1.4
-                                     # mm lower, but WA often worse (the benchmark's held-out 4 s cases: clean
-                                     # 58.6 -> 65.2, frames missing 64.2 -> 77.3; `walk_legs_hidden` 79 -> 106)
     refine_relinearise: int = 16     # > 0: the last stage's points from a first-order model of FK, rebuilt
                                      # at growing intervals of at most this many steps
                                      # (``linearised_refinement``; 14 rebuilds in 100 steps); 0: exact FK
@@ -230,12 +226,11 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
                       stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
-                      bone_directions=cfg.refine_bones, relinearise=cfg.refine_relinearise,
+                      relinearise=cfg.refine_relinearise,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
-    anchor = cfg.refine_bone_anchor if cfg.refine_bones else cfg.refine_anchor
-    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=anchor, targets=targets)
+    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor, targets=targets)
 
 
 def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int = 0,

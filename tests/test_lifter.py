@@ -139,16 +139,13 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     rays, vis = observation_rays(kp.canonical().float(), cam)
     targets = lift_targets(prior, rays, vis, joint_visibility(vis.clamp(0, 1)), ReconstructConfig())
     assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
-    rot, bones = (_distances_to_the_lifter(prior, kp, cam, targets, b) for b in (False, True))
-    assert rot[1] < 0.8 * rot[0], rot
-    # on bone directions (no pose terms there) the unpulled result starts nearer (0.309 m) and the pull
-    # ends where the rotations' does (0.264 vs 0.260: the random lifter's joints are not all reachable)
-    assert bones[1] < bones[0] - 0.03 and bones[1] < rot[1] + 0.01, (rot, bones)
+    dist = _distances_to_the_lifter(prior, kp, cam, targets)
+    assert dist[1] < 0.8 * dist[0], dist
 
 
-def _distances_to_the_lifter(prior, kp, cam, targets, bones: bool) -> list[float]:
+def _distances_to_the_lifter(prior, kp, cam, targets) -> list[float]:
     """Mean distance of the reconstruction's seen root-relative joints to the lifter's, without and
-    with the pull (``lift_weight`` 0 and 200), refined on rotations or on bone directions."""
+    with the pull (``lift_weight`` 0 and 200)."""
     from dataclasses import replace
 
     from seqprior.reconstruct import ReconstructConfig
@@ -158,7 +155,7 @@ def _distances_to_the_lifter(prior, kp, cam, targets, bones: bool) -> list[float
         # the bound was set: without the pose terms the unpulled result starts closer to the random lifter's
         # joints (0.306 vs 0.329 m), at 0.085 m too (0.320), and the pulled one ends the same (0.260)
         cfg = replace(ReconstructConfig(), lift_weight=w, refine_iters=40, refine_pose_terms=True,
-                      refine_sigma_m=0.174, refine_bones=bones)
+                      refine_sigma_m=0.174)
         out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
         assert torch.isfinite(out.joint_positions()).all()
         j = out.fk()[0].detach()

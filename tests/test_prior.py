@@ -44,11 +44,11 @@ def _keypoints(frames: int, persons: int = 1):
     return Keypoints(kp.float(), "body25", 30.0, 1280, 720, "test"), cam
 
 
-@pytest.mark.parametrize("bones", [False, True])
-def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint, bones):
+@pytest.mark.parametrize("relinearise", [0, 16])
+def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint, relinearise):
     from seqprior.reconstruct import ReconstructConfig
     prior = Prior.load(tiny_checkpoint)
-    cfg = ReconstructConfig(refine_bones=bones)
+    cfg = ReconstructConfig(refine_relinearise=relinearise)
     for frames in (1, 37):
         kp, cam = _keypoints(frames, persons=2)
         kp.data[:, frames // 2] = 0                       # a frame without detection
