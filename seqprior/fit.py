@@ -91,6 +91,9 @@ class FitConfig:
     relinearise: int = 0                        # > 0: stage 2's points from a first-order model of FK, rebuilt
                                                 # at growing intervals of at most this many steps
                                                 # (``linearised_refinement``); 0: exact FK at every step
+                                                # (measured for the fit from scratch: 12 held-out 4 s
+                                                # segments, clean PA 76.5 -> 78.5 mm, hidden joints 164.1
+                                                # -> 168.7, and its CLI no faster; so 0 there)
     keep_detail: bool = False                   # with an init: the keyframes' changes are spread onto
                                                 # the init's every frame (``correction_from_keyframes``)
                                                 # instead of interpolating the keyframes themselves
@@ -370,8 +373,8 @@ def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales
              (cfg.w_limits, lambda: hinge_penalty(local)),
              (cfg.w_scale, lambda: torch.log(scales[:, 1:]).square().sum(-1).mean()),
              (cfg.w_upright, lambda: (1 - local[:, :, 0, 1, 1]).mean()),
-             (cfg.w_floor, lambda: floor_penalty(pos, ground, foot_clearance(scales) if clearance is None else clearance,
-                                                 cfg.floor_tau)))
+             (cfg.w_floor, lambda: floor_penalty(pos, ground, foot_clearance(scales) if clearance is None
+                                                 else clearance, cfg.floor_tau)))
     return sum((w * term() for w, term in terms if w), total)
 
 

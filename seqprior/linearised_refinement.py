@@ -14,7 +14,8 @@ intervals (``rebuild_steps``, at most ``FitConfig.relinearise`` steps apart); th
 gradient are the exact loss's, and the result is the exact FK of the final parameters.
 
 Layout: joints (or points) first, frames flattened and last (``N = B * T``, person-major), so the
-chain sums are one matrix product over all frames and every other product runs along long rows. Frames: gravity-view world, column vectors (``rotations``).
+chain sums are one matrix product over all frames and every other product runs along long rows.
+Frames: gravity-view world, column vectors (``rotations``).
 """
 from __future__ import annotations
 
@@ -128,14 +129,14 @@ def linearise(r6: Tensor, root: Tensor, scales: Tensor, target: Tensor, fmt: Key
     N, B = root.shape[1], scales.shape[0]
     U, v, k, local = turn_parts(r6.transpose(1, 2).contiguous())                   # (22, N, ...) each
     per_frame = scales.repeat_interleave(N // B, 0)                                 # (N, 4)
-    pos, glob = forward_kinematics(root.T, local.transpose(0, 1), scaled_offsets(per_frame))  # (N, 22, 3), (N, 22, 3, 3)
+    pos, glob = forward_kinematics(root.T, local.transpose(0, 1), scaled_offsets(per_frame))  # (N, 22, 3), (..., 3, 3)
     points = torch.cat([pos, marker_positions(pos, glob, fmt, per_frame[:, 0])], 1)   # (N, P, 3)
     G = glob.transpose(0, 1)                                                        # (22, N, 3, 3)
     arms = torch.cat([G, _skew(-pos.transpose(0, 1)) @ G], -2)                     # (22, N, 6, 3): w, w x pos
     C = chain_matrix(tuple(fmt.joints)).to(r6)                                      # (P, 22)
     chains, rest = scale_parts(C, G, scales)
     f_sq, f_turn = anchor_parts(local, matrix_to_rot6d(local) - target.transpose(1, 2))  # (22, N), (22, N, 3)
-    frames_last = lambda x: x.movedim(1, -1).contiguous()                          # noqa: E731  (22, N, ...) -> (22, ..., N)
+    frames_last = lambda x: x.movedim(1, -1).contiguous()  # noqa: E731  (22, N, ..) -> (22, .., N)
     return Linearisation(r6.clone(), root.clone(), scales[:, 1:].clone(), (frames_last(U), frames_last(v), k),
                          frames_last(arms), C, points.permute(1, 2, 0).contiguous(),
                          _skew(-points).permute(1, 2, 3, 0).contiguous(), chains, (f_sq, frames_last(f_turn)),
@@ -182,7 +183,8 @@ def fit_all_linearised(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitCon
     (gravity-view, at kp's frames; None: none) and its weight (a number or (B, T, 22))."""
     B, T = start.batch, start.frames
     N = B * T
-    joints_first = lambda x: x.reshape(N, NUM_JOINTS, -1).permute(1, 2, 0).contiguous()  # noqa: E731  (B, T, 22, F) -> (22, F, N)
+    # (B, T, 22, F) -> (22, F, N)
+    joints_first = lambda x: x.reshape(N, NUM_JOINTS, -1).permute(1, 2, 0).contiguous()  # noqa: E731
     root = start.root_pos.reshape(N, 3).T.contiguous().requires_grad_(True)
     r6 = joints_first(matrix_to_rot6d(start.rot)).requires_grad_(True)
     logits = _scale_logits(start.scales).requires_grad_(True)

@@ -60,7 +60,7 @@ class ReconstructConfig:
     refine_relinearise: int = 16     # > 0: the last stage's points from a first-order model of FK, rebuilt
                                      # at growing intervals of at most this many steps
                                      # (``linearised_refinement``; 14 rebuilds in 100 steps); 0: exact FK
-                                     # at every step. Refines the 40 s clip in 0.65 instead of 1.45 s, as
+                                     # at every step. Refines the 40 s clip in 0.62 instead of 1.36 s, as
                                      # accurate (benchmark's held-out 4 s cases, clean PA / WA 41.2 / 58.6
                                      # -> 40.9 / 58.2 mm, frames missing WA 64.2 -> 65.8, hidden joints
                                      # 107.2 -> 107.7)
