@@ -114,7 +114,7 @@ def scale_parts(C: Tensor, glob: Tensor, scales: Tensor) -> tuple[Tensor, Tensor
     the points' derivatives (3, P, 3, N) and the contact joints' rest-pose ones (B, 4, 3)."""
     J, N = glob.shape[:2]
     overall = scales[:, :1].repeat_interleave(N // scales.shape[0], 0)             # (N, 1)
-    base = scaled_offsets(None, dtype=glob.dtype)                                    # (22, 3)
+    base = scaled_offsets(None, dtype=glob.dtype, device=glob.device)               # (22, 3)
     parent = torch.cat([torch.eye(3).to(glob).expand(1, N, 3, 3), glob[list(PARENTS[1:])]])
     bones = (parent @ (base[:, None] * overall[None, :, :])[..., None])[..., 0]      # (22, N, 3)
     in_group = torch.stack([C * (torch.tensor(SKELETON.joint_group) == g).to(C) for g in (1, 2, 3)])  # (3, P, 22)
