@@ -31,6 +31,7 @@ from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format
 from .keypoints import resample_keypoints
 from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, motion_at, motion_from_keyframes,
                      resample_motion, resample_time, same_rate, smooth_motion, source_positions)
+from .progress import tick
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
 
@@ -239,6 +240,7 @@ def _adam(params: list[Tensor], lr: float, iters: int, closure, betas: tuple[flo
     for i in range(iters):
         step_lr = lr * (0.1 + 0.45 * (1 + math.cos(math.pi * i / max(iters, 1))))
         grads = torch.autograd.grad(closure(), params, allow_unused=True)
+        tick()
         with torch.no_grad():
             for p, g, mi, vi in zip(params, grads, m, v):
                 if g is None:

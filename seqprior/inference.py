@@ -74,15 +74,30 @@ def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> Non
         raise InputError(f"{path}: output folder {path.parent} does not exist")
 
 
+def step_count(method: str, steps: int | None) -> int:
+    """The sampler and optimiser steps ``run_method`` takes at the default configs (a progress total)."""
+    if method == "fit":
+        from .fit import FitConfig
+        fc = FitConfig()
+        return sum(fc.iterations) + fc.coarse_iterations
+    from .reconstruct import ReconstructConfig
+    rc = ReconstructConfig()
+    return (steps or rc.steps) + rc.refine_root_iters + rc.refine_coarse_iters + rc.refine_iters
+
+
 def run_method(method: str, kp: Keypoints, camera: Camera, steps: int | None, seed: int,
                checkpoint: str | None, device: str) -> Motion:
-    """Reconstruct every track of ``kp`` with ``method`` ('prior' or 'fit'). World frame, ground y = 0."""
+    """Reconstruct every track of ``kp`` with ``method`` ('prior' or 'fit'). World frame, ground y = 0.
+    Shows a progress line on stderr over its sampler and optimiser steps."""
+    from .progress import Progress, reporting
     if method == "fit":
         from .fit import fit
-        return fit(kp, camera, generator=torch.Generator().manual_seed(seed))
+        with Progress(step_count(method, steps), "fit") as bar, reporting(bar):
+            return fit(kp, camera, generator=torch.Generator().manual_seed(seed))
     from .prior import Prior
     prior = Prior.load(checkpoint, device=device)
-    return prior.reconstruct(kp, camera, steps=steps, seed=seed)
+    with Progress(step_count(method, steps), "prior") as bar, reporting(bar):
+        return prior.reconstruct(kp, camera, steps=steps, seed=seed)
 
 
 def _atomic(path: Path, write) -> None:

@@ -16,12 +16,22 @@ from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
 from .motion import (FEATURE_DIM, ROOT_POS, FeatureStats, Motion, feature_joint_mask, resample_motion,
                      same_rate, source_positions, unpack_features)
+from .progress import tick
 from .skeleton import ASSETS
 from .windows import split_windows, window_starts
 
 DEFAULT_CHECKPOINT = ASSETS / "prior.pt"
 VIRTUAL_CAMERA_HEIGHT = 1.3    # m: where inpainting places its virtual camera over a world-frame motion
 VIRTUAL_CAMERA_DISTANCE = 4.5  # m
+
+
+def _ticking(denoiser):
+    """The denoiser, advancing the active progress bar (``progress.tick``) once per call."""
+    def wrapped(x, t, **cond):
+        out = denoiser(x, t, **cond)
+        tick()
+        return out
+    return wrapped
 
 
 class Prior:
@@ -69,6 +79,7 @@ class Prior:
         den = with_inpainting(self.model, kn, km)
         if guidance is not None:
             den = guidance(den)
+        den = _ticking(den)
         x = torch.randn(N, W, FEATURE_DIM, generator=generator).to(self.device)
         cond = dict(rays=rays.to(self.device), vis=vis.to(self.device), known=kn, known_mask=km.float())
         with torch.no_grad():

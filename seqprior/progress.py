@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import contextmanager
 
 
 class Progress:
@@ -39,3 +40,24 @@ class Progress:
     def __exit__(self, *exc) -> None:
         if self.enabled and self.tty:
             sys.stderr.write("\n")
+
+
+# the bar that ``tick`` advances: the loops of long work (optimiser and sampler steps) tick it without
+# being handed it, so their signatures stay those of pure functions; none active, a tick costs nothing
+_ACTIVE: list[Progress] = []
+
+
+@contextmanager
+def reporting(bar: Progress):
+    """Within this block ``tick`` advances ``bar``."""
+    _ACTIVE.append(bar)
+    try:
+        yield bar
+    finally:
+        _ACTIVE.remove(bar)
+
+
+def tick(k: int = 1) -> None:
+    """One step of the work ``reporting`` shows (no-op outside it)."""
+    if _ACTIVE:
+        _ACTIVE[-1].update(k)

@@ -104,3 +104,15 @@ def test_console_entry_exits_with_its_outputs_whole(openpose_dir, tmp_path, tiny
     bad = subprocess.run(cmd[:3] + [str(tmp_path / "nope")] + cmd[4:], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and bad.stderr.strip().startswith("seqprior-infer: error:")
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("method", ["prior", "fit"])
+def test_progress_line_counts_every_step(method, openpose_dir, tmp_path, capsys, tiny_checkpoint):
+    from seqprior.inference import step_count
+    out = tmp_path / "out.npz"
+    assert main([str(openpose_dir), "-o", str(out), "--method", method, "--checkpoint", str(tiny_checkpoint),
+                 "--steps", "2"]) == 0
+    total = step_count(method, 2)
+    assert total > 100
+    lines = capsys.readouterr().err.strip().splitlines()          # not a terminal: whole lines
+    assert lines[-1].startswith(f"{method} {total}/{total} (100%)"), lines
