@@ -124,6 +124,8 @@ def test_joint_target_penalty_zero_at_target_and_finite_gradient():
 
 
 def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_path):
+    from dataclasses import replace
+
     from seqprior.checkpoint import save_checkpoint
     from seqprior.reconstruct import ReconstructConfig, lift_targets, observation_rays
     from tests.test_prior import _keypoints
@@ -139,16 +141,6 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     rays, vis = observation_rays(kp.canonical().float(), cam)
     targets = lift_targets(prior, rays, vis, joint_visibility(vis.clamp(0, 1)), ReconstructConfig())
     assert targets.weight[0, 5].abs().sum() == 0 and targets.weight[0, 4].min() > 0
-    dist = _distances_to_the_lifter(prior, kp, cam, targets)
-    assert dist[1] < 0.8 * dist[0], dist
-
-
-def _distances_to_the_lifter(prior, kp, cam, targets) -> list[float]:
-    """Mean distance of the reconstruction's seen root-relative joints to the lifter's, without and
-    with the pull (``lift_weight`` 0 and 200)."""
-    from dataclasses import replace
-
-    from seqprior.reconstruct import ReconstructConfig
     dist = []
     for w in (0.0, 200.0):
         # with the pose terms and the 2D's robust scale (40 px on this camera: 0.174 m at the person) as when
@@ -162,9 +154,9 @@ def _distances_to_the_lifter(prior, kp, cam, targets) -> list[float]:
         # compare in the gravity view (world differs by a vertical shift only): root-relative joints
         d = ((j - j[..., :1, :]) - targets.joints).norm(dim=-1)[0, [0, 1, 2, 3, 4, 6, 7, 8, 9]]
         dist.append(float(d.mean()))
+    assert dist[1] < 0.8 * dist[0]
     again = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
     assert torch.equal(again.joint_positions(), out.joint_positions())
-    return dist
 
 
 def test_blend_with_targets_reaches_reachable_joints_and_keeps_what_is_unseen():
