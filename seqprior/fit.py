@@ -38,6 +38,9 @@ from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, res
 SCALE_RANGE = (0.6, 1.3)   # free bone scales (torso, arms, legs); CMU torsos retarget to ~0.7
 TORSO_JOINTS = ("pelvis", "left_hip", "right_hip", "spine1", "spine2", "spine3", "neck", "left_collar",
                 "right_collar", "head", "left_shoulder", "right_shoulder")
+# canonical (BODY_25) slots on the feet: with none seen the height of the hips is a guess
+FOOT_KEYPOINTS = tuple(CANONICAL.names.index(n) for n in ("RAnkle", "LAnkle", "LBigToe", "LSmallToe", "LHeel",
+                                                          "RBigToe", "RSmallToe", "RHeel"))
 # canonical (BODY_25) slot pairs whose length gives the depth: torso sides, thighs, shins
 DEPTH_SEGMENTS = ((2, 9), (5, 12), (1, 8), (9, 10), (12, 13), (10, 11), (13, 14))
 # hinge joints: (joint, hinge axis, side the child bone swings to when flexing), rest-pose axes
@@ -73,7 +76,12 @@ class FitConfig:
     w_floor: float = 0.05                       # lowest foot on a common ground plane (see floor_penalty)
     floor_tau: float = 0.05                     # metres
     w_shift_vel: float = 0.01                   # refinement stage 1: per (m/s)^2 of the depth correction
-    w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it
+    w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it, but
+    w_shift_acc_up: float = 5e-5                # of its height where no foot keypoint is seen (within
+                                                # 0.2 s): there a prior misplaces the hips' height, and a
+                                                # vertical correction held back turns into a depth error
+                                                # (4 held-out clips, 10 s, legs hidden for 4 s: WA 136.9
+                                                # -> 120.3 mm; clean and 4 s cases within 0.3 mm)
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
     smooth_passes: int = 2                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
                                                 # the smoothness terms leave (one pass: accel error -25 %,
@@ -219,6 +227,14 @@ def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, 
     return root, valid
 
 
+def feet_unseen(kp: Tensor, fmt: KeypointFormat, fps: float, reach_s: float = 0.2) -> Tensor:
+    """1 in frames where no foot keypoint (ankles, heels, toes) is seen within ``reach_s`` seconds, else 0
+    (a foot lost for a few frames leaves the height it gave). kp (B, T, K, 3) -> (B, T)."""
+    seen = (to_canonical(kp, fmt)[..., FOOT_KEYPOINTS, 2] > 0).any(-1).to(kp.dtype)   # (B, T)
+    r = max(0, round(reach_s * fps))
+    return 1 - torch.nn.functional.max_pool1d(seen[:, None], 2 * r + 1, 1, r)[:, 0]
+
+
 def pixels_per_metre(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> Tensor:
     """How many pixels a metre spans at the person's distance over the clip: the focal over the median
     distance from the 2D body size (``initial_root``; 4 m without any torso). kp (B, T, K, 3) -> (B,)."""
@@ -324,7 +340,8 @@ def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, ini
     legs with them (they set the size, so the depth: left to stage 2 they move slowly, and the depths
     with them). Cheap: with the poses held the markers are affine in the scales (``group_chains``).
     The correction itself must vary slowly, so the initial motion's own dynamics are kept
-    (``w_shift_vel``, ``w_shift_acc``)."""
+    (``w_shift_vel``, ``w_shift_acc``), in height less so where the feet are not seen
+    (``w_shift_acc_up``, ``feet_unseen``)."""
     with torch.no_grad():
         chains, fixed = group_chains(init, fmt)
         scales0 = init.scales.clone()
@@ -339,13 +356,19 @@ def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, ini
     overall = scales0[:, :1]
     norm = kp[..., 2].sum().clamp(min=1.0)
     fps = float(init.fps)
+    unseen = feet_unseen(kp, fmt, fps)                                           # (B, T)
+    unseen = torch.maximum(torch.maximum(unseen[:, 2:], unseen[:, 1:-1]), unseen[:, :-2])    # (B, T-2)
+    acc_w = torch.full((*unseen.shape, 3), cfg.w_shift_acc, dtype=kp.dtype)
+    acc_w[..., 1] = cfg.w_shift_acc + (cfg.w_shift_acc_up - cfg.w_shift_acc) * unseen
 
     def loss() -> Tensor:
         s = _scales(logits, overall)[:, 1:]                                      # (B, 3)
         markers = (init.root_pos + shift)[:, :, None] + fixed + (s[:, None, :, None, None] * chains).sum(2)
-        vel, acc = smoothness(shift[:, :, None], fps)
+        vel = (shift[:, 1:] - shift[:, :-1]) * fps                               # (B, T-1, 3)
+        acc = ((vel[:, 1:] - vel[:, :-1]) * fps).square() * acc_w                # (B, T-2, 3)
         return (reprojection(markers, kp, cam, sigma_px).sum() / norm
-                + cfg.w_shift_vel * vel + cfg.w_shift_acc * acc + cfg.w_scale * torch.log(s).square().sum(-1).mean())
+                + cfg.w_shift_vel * vel.square().sum(-1).mean().nan_to_num() + acc.sum(-1).mean().nan_to_num()
+                + cfg.w_scale * torch.log(s).square().sum(-1).mean())
 
     _adam([shift, logits], cfg.lr[0], cfg.iterations[0], loss)
     return shift.detach(), _scales(logits, overall).detach()

@@ -6,7 +6,8 @@ import torch
 
 from seqprior import metrics
 from seqprior.camera import Camera
-from seqprior.fit import FitConfig, fit, group_chains, hinge_penalty, neutral_pose
+from seqprior.fit import (FOOT_KEYPOINTS, FitConfig, feet_unseen, fit, fit_offset, group_chains, hinge_penalty,
+                          neutral_pose, pixels_per_metre)
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
 from seqprior.motion import (Motion, correction_from_keyframes, interpolate_frames, keyframes, motion_at,
@@ -203,3 +204,32 @@ def test_fit_weighs_the_2d_alike_on_any_camera():
         kp = Keypoints(torch.cat([uv, torch.full_like(uv[..., :1], 0.9)], -1), "body25", m.fps, 1920, 1080)
         outs.append(fit(kp, cam, FitConfig(iterations=(40, 40))).joint_positions())
     assert (outs[0] - outs[1]).norm(dim=-1).max() < 1e-3
+
+
+def test_feet_unseen_marks_only_sustained_foot_occlusion():
+    kp = observe(walk(T=30)).data.clone()
+    kp[:, 10:25, list(FOOT_KEYPOINTS), 2] = 0              # feet hidden for half a second
+    kp[:, 3, list(FOOT_KEYPOINTS), 2] = 0                  # and in one frame
+    kp[:, 12:20, :10, 2] = 0                               # the upper body does not count
+    unseen = feet_unseen(kp, load_format("body25"), fps=30.0)          # within 0.2 s = 6 frames
+    assert unseen.shape == (1, 30)
+    assert torch.nonzero(unseen[0]).flatten().tolist() == [16, 17, 18]
+
+
+def test_refinement_depth_stage_moves_the_height_where_the_feet_are_hidden():
+    # an init whose hips are 15 cm too high while the feet are not seen (a prior reading a legless body):
+    # the 2D asks for them lower; the correction's height is held back there only by w_shift_acc_up
+    m = walk(T=40)
+    kp = observe(m, noise=0.5).data.clone()
+    kp[:, 10:30, list(FOOT_KEYPOINTS), 2] = 0
+    root = m.root_pos.clone()
+    root[:, 10:30, 1] += 0.15
+    init, fmt = replace(m, root_pos=root), load_format("body25")
+    off = []
+    for up in (FitConfig().w_shift_acc_up, FitConfig().w_shift_acc):
+        cfg = FitConfig(iterations=(30, 0), w_shift_acc_up=up)
+        shift, _ = fit_offset(kp, fmt, CAM, cfg, init, cfg.sigma_m * pixels_per_metre(kp, fmt, CAM))
+        err = (init.root_pos + shift - m.root_pos)[0]                  # (T, 3)
+        # the span's height error against that of the frames around it (depth and size trade off alike)
+        off.append(float(err[14:26, 1].mean() - torch.cat([err[:8], err[32:]])[:, 1].mean()))
+    assert abs(off[0]) < 0.1 and abs(off[0]) < 0.5 * abs(off[1]), off
