@@ -81,7 +81,7 @@ class FitConfig:
                                                 # 0.2 s): there a prior misplaces the hips' height, and a
                                                 # vertical correction held back turns into a depth error
                                                 # (4 held-out clips, 10 s, legs hidden for 4 s: WA 136.9
-                                                # -> 120.3 mm; clean and 4 s cases within 0.3 mm)
+                                                # -> 120.3 mm; where a foot is seen nothing changes)
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
     smooth_passes: int = 2                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
                                                 # the smoothness terms leave (one pass: accel error -25 %,
