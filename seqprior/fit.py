@@ -78,10 +78,11 @@ class FitConfig:
     w_shift_vel: float = 0.01                   # refinement stage 1: per (m/s)^2 of the depth correction
     w_shift_acc: float = 0.05                   # refinement stage 1: per (m/s^2)^2 of it, but
     w_shift_acc_up: float = 5e-5                # of its height where no foot keypoint is seen (within
-                                                # 0.2 s): there a prior misplaces the hips' height, and a
-                                                # vertical correction held back turns into a depth error
-                                                # (4 held-out clips, 10 s, legs hidden for 4 s: WA 136.9
-                                                # -> 120.3 mm; where a foot is seen nothing changes)
+                                                # 0.2 s, ``feet_unseen``): there a prior's root moves with
+                                                # the legless body it reads, and held back, the height the
+                                                # 2D asks for came out as depth error (4 held-out clips,
+                                                # 10 s, legs hidden for 4 s: WA 136.9 -> 120.3 mm; freed in
+                                                # depth instead: 142.8); where a foot is seen, as before
     jitter: float = 0.01                        # radians of initial pose noise, breaks exact symmetries
     smooth_passes: int = 2                      # [1, 2, 1] / 4 passes over the result: per-frame 2D noise
                                                 # the smoothness terms leave (one pass: accel error -25 %,
