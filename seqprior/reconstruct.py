@@ -75,7 +75,7 @@ class ReconstructConfig:
                                      # fast motion at 4: a running clip PA 77 at every frame, 80 at every
                                      # 2nd, 85 at every 4th). Corrections at every 3rd or 4th frame were
                                      # as accurate on average and refined 40 s 0.2-0.3 / 0.5 s faster, but
-                                     # some clips' WA 10-40 mm worse (README, Benchmark)
+                                     # some clips' WA 10-40 mm worse (docs/rounds.md)
     bridge_min_frames: int = 8       # runs of at least this many frames without any detection get their
                                      # root on the line between their neighbours (``bridge_empty_frames``;
                                      # over a 1.5 s gap WA 304 -> 208 mm; in the benchmark's short bursts
