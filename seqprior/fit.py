@@ -162,13 +162,16 @@ def reprojection(markers: Tensor, kp: Tensor, cam: Camera, sigma_px: float | Ten
     return (kp[..., 2] * e / (1 + e)).sum(-1)
 
 
-def smoothness(joints: Tensor, fps: float) -> tuple[Tensor, Tensor]:
-    """Mean squared joint velocity (m/s)^2 and acceleration (m/s^2)^2. joints (B, T, J, 3)."""
+def smoothness(joints: Tensor, fps: float, acc_weight: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Mean squared joint velocity (m/s)^2 and acceleration (m/s^2)^2. joints (B, T, J, 3); acc_weight
+    (broadcast to (B, T-2, J, 3)) weighs each squared acceleration component (None: 1)."""
     vel = (joints[:, 1:] - joints[:, :-1]) * fps
-    acc = (vel[:, 1:] - vel[:, :-1]) * fps
+    acc = ((vel[:, 1:] - vel[:, :-1]) * fps).square()
+    if acc_weight is not None:
+        acc = acc * acc_weight
     zero = joints.new_zeros(())
     return (vel.square().sum(-1).mean() if vel.shape[1] else zero,
-            acc.square().sum(-1).mean() if acc.shape[1] else zero)
+            acc.sum(-1).mean() if acc.shape[1] else zero)
 
 
 def pose_penalty(local: Tensor, neutral: Tensor) -> Tensor:
@@ -359,17 +362,15 @@ def fit_offset(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig, ini
     fps = float(init.fps)
     unseen = feet_unseen(kp, fmt, fps)                                           # (B, T)
     unseen = torch.maximum(torch.maximum(unseen[:, 2:], unseen[:, 1:-1]), unseen[:, :-2])    # (B, T-2)
-    acc_w = torch.full((*unseen.shape, 3), cfg.w_shift_acc, dtype=kp.dtype)
-    acc_w[..., 1] = cfg.w_shift_acc + (cfg.w_shift_acc_up - cfg.w_shift_acc) * unseen
+    acc_w = torch.full((*unseen.shape, 1, 3), cfg.w_shift_acc, dtype=kp.dtype)  # (B, T-2, 1, 3)
+    acc_w[..., 1] = cfg.w_shift_acc + (cfg.w_shift_acc_up - cfg.w_shift_acc) * unseen[..., None]
 
     def loss() -> Tensor:
         s = _scales(logits, overall)[:, 1:]                                      # (B, 3)
         markers = (init.root_pos + shift)[:, :, None] + fixed + (s[:, None, :, None, None] * chains).sum(2)
-        vel = (shift[:, 1:] - shift[:, :-1]) * fps                               # (B, T-1, 3)
-        acc = ((vel[:, 1:] - vel[:, :-1]) * fps).square() * acc_w                # (B, T-2, 3)
+        vel, acc = smoothness(shift[:, :, None], fps, acc_w)                    # acc weighted: w_shift_acc(_up)
         return (reprojection(markers, kp, cam, sigma_px).sum() / norm
-                + cfg.w_shift_vel * vel.square().sum(-1).mean().nan_to_num() + acc.sum(-1).mean().nan_to_num()
-                + cfg.w_scale * torch.log(s).square().sum(-1).mean())
+                + cfg.w_shift_vel * vel + acc + cfg.w_scale * torch.log(s).square().sum(-1).mean())
 
     _adam([shift, logits], cfg.lr[0], cfg.iterations[0], loss)
     return shift.detach(), _scales(logits, overall).detach()
