@@ -27,6 +27,7 @@ from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion, interpolate_frames, resample_motion, same_rate, smooth_in_time
 from .skeleton import NUM_JOINTS, SKELETON
+from .unseen_spans import blinded, border_corrected
 from .observations import CameraBatch, keypoints_to_rays
 from .windows import blend_windows, split_windows, window_starts
 
@@ -94,6 +95,11 @@ class ReconstructConfig:
     lift_mirror: bool = True         # average the lifter over the 2D and its mirror image (held-out
                                      # clips, 4 s: clean PA 45.4 -> 43.6, WA 76.7 -> 71.8 mm; hidden
                                      # joints 123.5 -> 124.9; WA with frames missing 107.1 -> 102.7)
+    lift_border_frames: int = 3      # > 0: the lifter's joints in runs of at least lift_border_min_run
+    lift_border_min_run: int = 8     # frames without their keypoints corrected by its own error at the
+                                     # runs' borders, measured over this many frames (``unseen_spans``;
+                                     # 4 s held-out, legs hidden: hidden joints 105.4 -> 95.0 mm; every
+                                     # run grown, 1: frames missing 54.0 -> 77.1)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
@@ -177,12 +183,25 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, seen: Tensor, cfg: Reconstruc
     from .fit import JointTargets
     if prior.lifter is None:
         return None
-    with torch.no_grad():
-        r, v = rays.to(prior.device), vis.to(prior.device)
-        joints = (lift_mirrored(prior.lifter, r, v) if cfg.lift_mirror else prior.lifter(r, v)).cpu()   # (P, T, 22, 3)
-    if cfg.lift_smooth > 0:
-        joints = smooth_in_time(joints, cfg.lift_smooth)
+    joints = lifted_joints(prior.lifter, rays, vis, cfg)                           # (P, T, 22, 3)
+    if cfg.lift_border_frames > 0:
+        n, ring = cfg.lift_border_min_run, cfg.lift_border_frames
+        vis_blind = blinded(vis, n, ring)
+        if not torch.equal(vis_blind, vis):
+            seen_blind = joint_visibility(vis_blind.clamp(0, 1)) > 0
+            blind = lifted_joints(prior.lifter, rays, vis_blind, cfg)
+            joints = border_corrected(joints, blind, seen > 0, seen_blind, n, ring)
     return JointTargets(joints, seen, cfg.lift_weight)
+
+
+def lifted_joints(lifter, rays: Tensor, vis: Tensor, cfg: ReconstructConfig) -> Tensor:
+    """The lifter's root-relative joints (mirror-averaged and smoothed as ``cfg`` says), on the CPU.
+    rays (P, T, 25, 3), vis (P, T, 25) -> (P, T, 22, 3)."""
+    dev = next(lifter.parameters()).device
+    with torch.no_grad():
+        r, v = rays.to(dev), vis.to(dev)
+        joints = (lift_mirrored(lifter, r, v) if cfg.lift_mirror else lifter(r, v)).cpu()
+    return smooth_in_time(joints, cfg.lift_smooth) if cfg.lift_smooth > 0 else joints
 
 
 def blend_with_targets(motion: Motion, targets, mix: float, mix_hidden: float = 0.0) -> Motion:

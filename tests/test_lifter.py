@@ -123,19 +123,23 @@ def test_joint_target_penalty_zero_at_target_and_finite_gradient():
     assert joint_target_penalty(pos, zero_w) == 0
 
 
-def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_path):
-    from dataclasses import replace
-
+def _prior_with_random_lifter(tiny_checkpoint, path) -> Prior:
     from seqprior.checkpoint import save_checkpoint
-    from seqprior.reconstruct import ReconstructConfig, lift_targets, observation_rays
-    from tests.test_prior import _keypoints
     torch.manual_seed(0)
     lifter = Lifter(TINY)
     torch.nn.init.normal_(lifter.out.weight, std=0.05)
     ck = load_checkpoint(tiny_checkpoint)
     ck["lifter"] = {"config": TINY.to_dict(), "weights": lifter.state_dict()}
-    save_checkpoint(tmp_path / "with_lifter.pt", {k: v for k, v in ck.items() if k not in ("schema_version", "kind")})
-    prior = Prior.load(tmp_path / "with_lifter.pt")
+    save_checkpoint(path, {k: v for k, v in ck.items() if k not in ("schema_version", "kind")})
+    return Prior.load(path)
+
+
+def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_path):
+    from dataclasses import replace
+
+    from seqprior.reconstruct import ReconstructConfig, lift_targets, observation_rays
+    from tests.test_prior import _keypoints
+    prior = _prior_with_random_lifter(tiny_checkpoint, tmp_path / "with_lifter.pt")
     kp, cam = _keypoints(20, persons=1)
     kp.data[:, 5] = 0                                             # an empty frame: weight 0 there
     rays, vis = observation_rays(kp.canonical().float(), cam)
@@ -157,6 +161,27 @@ def test_reconstruct_uses_the_lifter_where_joints_are_seen(tiny_checkpoint, tmp_
     assert dist[1] < 0.8 * dist[0]
     again = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=cfg)
     assert torch.equal(again.joint_positions(), out.joint_positions())
+
+
+def test_lift_targets_correct_only_the_joints_of_a_long_unseen_span(tiny_checkpoint, tmp_path):
+    from dataclasses import replace
+
+    from seqprior.keypoint_formats import CANONICAL
+    from seqprior.reconstruct import ReconstructConfig, lift_targets, observation_rays
+    from tests.test_prior import _keypoints
+    prior = _prior_with_random_lifter(tiny_checkpoint, tmp_path / "with_lifter.pt")
+    kp, cam = _keypoints(40, persons=1)
+    rays, vis = observation_rays(kp.canonical().float(), cam)
+    wrist = CANONICAL.names.index("RWrist")
+    vis[0, 10:30, wrist] = 0                                      # the right hand unseen for 20 frames
+    vis[0, 3:6, CANONICAL.names.index("LWrist")] = 0          # the left for 3 (too short)
+    seen = joint_visibility(vis.clamp(0, 1))
+    on = lift_targets(prior, rays, vis, seen, ReconstructConfig())
+    off = lift_targets(prior, rays, vis, seen, replace(ReconstructConfig(), lift_border_frames=0))
+    changed = (on.joints - off.joints).norm(dim=-1) > 0                           # (1, T, 22)
+    hand = CANONICAL.joints[wrist]
+    assert changed[0, 10:30, hand].all() and changed.sum() == 20
+    assert torch.isfinite(on.joints).all() and torch.equal(on.weight, off.weight)
 
 
 def test_blend_with_targets_reaches_reachable_joints_and_keeps_what_is_unseen():
