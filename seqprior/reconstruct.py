@@ -98,8 +98,9 @@ class ReconstructConfig:
     lift_border_frames: int = 3      # > 0: the lifter's joints in runs of at least lift_border_min_run
     lift_border_min_run: int = 8     # frames without their keypoints corrected by its own error at the
                                      # runs' borders, measured over this many frames (``unseen_spans``;
-                                     # 4 s held-out, legs hidden: hidden joints 105.4 -> 95.0 mm; every
-                                     # run grown, 1: frames missing 54.0 -> 77.1)
+                                     # 4 s held-out, legs hidden: hidden joints 105.4 -> 95.0 mm; runs
+                                     # of any length, 1: frames missing hidden joints 54.0 -> 63.6, WA
+                                     # 65.8 -> 71.7: the short gaps' blind pass sees too little)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
