@@ -1,7 +1,8 @@
 """Reconstruction: 2D keypoint tracks -> 3D world motion by conditional masked inpainting.
 
 keypoints -> canonical gravity-view rays with visibility -> (with a lifter in the checkpoint) the
-lifter's root-relative joints of every frame, lightly smoothed in time -> overlapping windows of every
+lifter's root-relative joints of every frame, lightly smoothed in time, inside long unseen runs corrected
+by its own error at their borders (``unseen_spans``) -> overlapping windows of every
 track, all in one batch -> few-step DDIM (optional reprojection guidance on the x0 estimate), several
 hypotheses per window, the one closest to the lifter's joints where they are seen (else to the 2D)
 kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
@@ -9,7 +10,8 @@ infers hidden joints from their context better than the prior's inpainting), the
 through them -> the root of frames without any detection put on the line between their neighbours'
 -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
 here, on every 2nd frame, its changes spread to the frames between) anchored to those poses -> ground
-from foot contacts -> world frame, ground at y = 0. Without a lifter, hidden joints and empty frames'
+from foot contacts -> world frame, ground at y = 0 -> the root of long runs of empty frames on the line
+between their neighbours' again. Without a lifter, hidden joints and empty frames'
 poses come from the prior alone. Input at another frame rate is reconstructed at the prior's.
 """
 from __future__ import annotations
@@ -78,8 +80,10 @@ class ReconstructConfig:
                                      # as accurate on average and refined 40 s 0.2-0.3 / 0.5 s faster, but
                                      # some clips' WA 10-40 mm worse (docs/rounds.md)
     bridge_min_frames: int = 8       # runs of at least this many frames without any detection get their
-                                     # root on the line between their neighbours (``bridge_empty_frames``;
-                                     # over a 1.5 s gap WA 304 -> 208 mm; in the benchmark's short bursts
+                                     # root on the line between their neighbours (``bridge_empty_frames``),
+                                     # before the refinement and again after it (12 held-out 4 s segments,
+                                     # the middle 1.5 s empty: WA 304 -> 208 mm before it, 206 -> 140 after
+                                     # it too; in the benchmark's short bursts
                                      # mixed: 12 held-out segments WA 74.1 -> 72.6, its own 4 s cases
                                      # 64.2 -> 67.2 held-out and 59.6 -> 61.2 trained-on, so left alone)
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
@@ -270,9 +274,13 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = Motion.from_features(prior_motion(prior, rays, vis, steps, seed, cfg, targets), fps=fps)
     if targets is not None and (cfg.lift_mix > 0 or cfg.lift_mix_hidden > 0):
         motion = blend_with_targets(motion, targets, cfg.lift_mix, cfg.lift_mix_hidden)
-    motion = bridge_empty_frames(motion, (vis > 0).any(-1), cfg.bridge_min_frames)
+    detected = (vis > 0).any(-1)                                                 # (P, T)
+    motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)
     if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
+        # with nothing to fit in empty frames the refinement moves their root off the line again
+        # (its smoothness and the corrections spread from the keyframes around them): put it back
+        motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)
     else:
         from .fit import place_on_ground
         motion = place_on_ground(motion)

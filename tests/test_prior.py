@@ -58,6 +58,17 @@ def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint, relinearise):
         assert out.camera_height is not None and out.camera_height > 0
 
 
+def test_reconstruction_keeps_a_long_empty_run_on_the_line_between_its_neighbours(tiny_checkpoint):
+    from seqprior.reconstruct import ReconstructConfig
+    prior = Prior.load(tiny_checkpoint)
+    kp, cam = _keypoints(40)
+    kp.data[:, 15:27] = 0                                  # 12 frames without any detection
+    out = prior.reconstruct(kp, cam, steps=2, seed=0, cfg=ReconstructConfig(refine_iters=20))
+    a, b = out.root_pos[0, 14], out.root_pos[0, 27]
+    w = torch.arange(1, 13, dtype=a.dtype)[:, None] / 13
+    assert torch.allclose(out.root_pos[0, 15:27], a + w * (b - a), atol=1e-5)   # after the refinement too
+
+
 def test_empty_frames_get_the_root_between_their_neighbours():
     from seqprior.reconstruct import bridge_empty_frames
     m = generate(2, SyntheticConfig(frames=12), torch.Generator().manual_seed(2))[0]
