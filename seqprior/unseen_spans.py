@@ -14,13 +14,17 @@ import torch
 from torch import Tensor
 
 
+def run_starts(mask: Tensor) -> Tensor:
+    """True where a run of True begins along the last axis. mask (..., T) bool -> (..., T) bool."""
+    return mask & ~torch.cat([torch.zeros_like(mask[..., :1]), mask[..., :-1]], -1)
+
+
 def run_lengths(mask: Tensor) -> Tensor:
     """The length of the run of True each element lies in along the last axis, 0 where False.
     mask (..., T) bool -> (..., T) long."""
     T = mask.shape[-1]
     m = mask.reshape(-1, T)
-    start = m & ~torch.cat([torch.zeros_like(m[:, :1]), m[:, :-1]], 1)
-    run_id = torch.cumsum(start.flatten(), 0).reshape(m.shape) * m                # 0 outside runs
+    run_id = torch.cumsum(run_starts(m).flatten(), 0).reshape(m.shape) * m        # 0 outside runs
     counts = torch.bincount(run_id.flatten(), minlength=int(run_id.max()) + 1)
     counts[0] = 0
     return counts[run_id].reshape(mask.shape)
@@ -57,8 +61,7 @@ def border_corrected(joints: Tensor, blind: Tensor, seen: Tensor, seen_blind: Te
     out = joints.clone()
     unseen = ~seen.transpose(1, 2)                                                # (P, J, T)
     lengths = run_lengths(unseen)
-    first = unseen & (lengths >= min_frames) & ~torch.cat([torch.zeros_like(unseen[..., :1]), unseen[..., :-1]], -1)
-    for p, j, a in torch.nonzero(first).tolist():
+    for p, j, a in torch.nonzero(run_starts(unseen) & (lengths >= min_frames)).tolist():
         b = a + int(lengths[p, j, a])
         t = torch.arange(a, b, dtype=joints.dtype)
         w_right = ((t - a + 1) / (b - a + 1))[:, None]                            # (n, 1)

@@ -174,7 +174,7 @@ def test_lift_targets_correct_only_the_joints_of_a_long_unseen_span(tiny_checkpo
     rays, vis = observation_rays(kp.canonical().float(), cam)
     wrist = CANONICAL.names.index("RWrist")
     vis[0, 10:30, wrist] = 0                                      # the right hand unseen for 20 frames
-    vis[0, 3:6, CANONICAL.names.index("LWrist")] = 0          # the left for 3 (too short)
+    vis[0, 3:6, CANONICAL.names.index("LWrist")] = 0             # the left for 3 (too short)
     seen = joint_visibility(vis.clamp(0, 1))
     on = lift_targets(prior, rays, vis, seen, ReconstructConfig())
     off = lift_targets(prior, rays, vis, seen, replace(ReconstructConfig(), lift_border_frames=0))
