@@ -86,6 +86,11 @@ class ReconstructConfig:
                                      # it too; in the benchmark's short bursts
                                      # mixed: 12 held-out segments WA 74.1 -> 72.6, its own 4 s cases
                                      # 64.2 -> 67.2 held-out and 59.6 -> 61.2 trained-on, so left alone)
+    hips_unseen_pull_s: float = 1.0  # > 0: where the hips' keypoints are all unseen for a run of at least
+                                     # bridge_min_frames, the refined root's depth pulled towards the line
+                                     # between the run's neighbours, exp(-d / this) of the way at d seconds
+                                     # from the nearer one (``pull_depth_where_hips_unseen``; the hips
+                                     # hidden with the legs, 4 s held-out: WA 114.8 -> 101.9 mm)
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
                                      # joints is kept (without a lifter: that best explains the 2D);
                                      # 2 measured within 1-2 mm of 1, either way, at twice the cost
@@ -241,6 +246,38 @@ def bridge_empty_frames(motion: Motion, seen: Tensor, min_frames: int = 1) -> Mo
     return replace(motion, root_pos=root)
 
 
+HIP_KEYPOINTS = tuple(CANONICAL.names.index(n) for n in ("MidHip", "RHip", "LHip"))
+
+
+def pull_depth_where_hips_unseen(motion: Motion, hips_seen: Tensor, min_frames: int, tau: float) -> Motion:
+    """Where the hips' keypoints are all unseen, hips_seen (P, T) False, for a run of at least
+    ``min_frames`` frames, the 2D tells the body's distance only through the upper body's size, and the
+    refinement tends to place it too far (hips and legs hidden for 1.6 s: two held-out walks up to 0.23
+    and 0.12 m too far inside the span, and the whole clip's WA pays).
+    The root's depth z (the camera looks along +z from the vertical axis through the origin) is pulled
+    towards the log-linear line between the run's neighbouring frames, ``exp(-d / tau)`` of the way at
+    d frames from the nearer neighbour (a run at a clip's end has one); x scales with z, the height
+    stays (the feet keep the ground). A line is a poor guess deep into a long span, hence the fading.
+    World or gravity-view motion in, the same out."""
+    root = motion.root_pos.clone()
+    T = motion.frames
+    for p in range(motion.batch):
+        for a, b in unknown_runs(hips_seen[p]):
+            if b - a < min_frames or (a == 0 and b == T):
+                continue
+            t = torch.arange(a, b, dtype=root.dtype)
+            logz = root[p, :, 2].clamp(min=1e-3).log()
+            ends = [(a - 1, t - a + 1)] if a > 0 else []
+            ends += [(b, b - t)] if b < T else []
+            line = (logz[ends[0][0]] if len(ends) == 1 else
+                    logz[a - 1] + (t - a + 1) / (b - a + 1) * (logz[b] - logz[a - 1]))
+            w = torch.stack([torch.exp(-d / tau) for _, d in ends]).amax(0)
+            k = torch.exp(w * (line - logz[a:b]))
+            root[p, a:b, 0] *= k
+            root[p, a:b, 2] *= k
+    return replace(motion, root_pos=root)
+
+
 def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
     """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
     the prior's output (this is where the bone scales are estimated) and, given ``targets``
@@ -278,6 +315,10 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)
     if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
+        if cfg.hips_unseen_pull_s > 0:
+            hips_seen = (vis[..., list(HIP_KEYPOINTS)] > 0).any(-1)
+            motion = pull_depth_where_hips_unseen(motion, hips_seen, cfg.bridge_min_frames,
+                                                  cfg.hips_unseen_pull_s * fps)
         # with nothing to fit in empty frames the refinement moves their root off the line again
         # (its smoothness and the corrections spread from the keyframes around them): put it back
         motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)

@@ -69,6 +69,33 @@ def test_reconstruction_keeps_a_long_empty_run_on_the_line_between_its_neighbour
     assert torch.allclose(out.root_pos[0, 15:27], a + w * (b - a), atol=1e-5)   # after the refinement too
 
 
+def test_depth_where_the_hips_are_unseen_is_pulled_towards_the_line_fading_with_distance():
+    import math
+
+    from seqprior.reconstruct import pull_depth_where_hips_unseen
+    m = generate(1, SyntheticConfig(frames=40), torch.Generator().manual_seed(4))[0]
+    root = m.root_pos.double().clone()
+    root[..., 2] = 5.0
+    root[0, 10:30, 2] = 6.0                                # too far inside the run
+    root[0, 35:, 2] = 7.0                                  # and in a run at the clip's end
+    m = type(m)(root, m.rot, m.contacts, m.scales, m.fps)
+    seen = torch.ones(1, 40, dtype=torch.bool)
+    seen[0, 10:30] = False
+    seen[0, 35:] = False
+    seen[0, 2:6] = False                                   # a short run: left alone
+    out = pull_depth_where_hips_unseen(m, seen, min_frames=5, tau=4.0).root_pos
+    t = torch.arange(10, 30, dtype=torch.float64)
+    w = torch.maximum(torch.exp(-(t - 9) / 4.0), torch.exp(-(30 - t) / 4.0))
+    line = math.log(5.0)                                   # both neighbours at 5 m
+    assert torch.allclose(out[0, 10:30, 2].log() - line, (1 - w) * (math.log(6.0) - line), atol=1e-9)
+    assert torch.allclose(out[0, 10:30, 0] / out[0, 10:30, 2], root[0, 10:30, 0] / 6.0, atol=1e-9)
+    assert torch.equal(out[..., 1], root[..., 1])          # heights kept
+    w_end = torch.exp(-torch.arange(1, 6, dtype=torch.float64) / 4.0)   # one neighbour, frame 34
+    assert torch.allclose(out[0, 35:, 2].log() - line, (1 - w_end) * (math.log(7.0) - line), atol=1e-9)
+    assert torch.equal(out[0, seen[0]], root[0, seen[0]])
+    assert torch.equal(out[0, 2:6], root[0, 2:6])
+
+
 def test_empty_frames_get_the_root_between_their_neighbours():
     from seqprior.reconstruct import bridge_empty_frames
     m = generate(2, SyntheticConfig(frames=12), torch.Generator().manual_seed(2))[0]
