@@ -262,17 +262,19 @@ def pull_depth_where_hips_unseen(motion: Motion, hips_seen: Tensor, min_frames: 
     root = motion.root_pos.clone()
     T = motion.frames
     for p in range(motion.batch):
+        idx = torch.nonzero(hips_seen[p]).flatten()
+        if not 0 < len(idx) < T:
+            continue
+        logz = root[p, :, 2].clamp(min=1e-3).log()                               # (T,)
+        line = interpolate_frames(logz[None, idx, None], idx, T)[0, :, 0]          # ends held at a clip's ends
         for a, b in unknown_runs(hips_seen[p]):
-            if b - a < min_frames or (a == 0 and b == T):
+            if b - a < min_frames:
                 continue
             t = torch.arange(a, b, dtype=root.dtype)
-            logz = root[p, :, 2].clamp(min=1e-3).log()
-            ends = [(a - 1, t - a + 1)] if a > 0 else []
-            ends += [(b, b - t)] if b < T else []
-            line = (logz[ends[0][0]] if len(ends) == 1 else
-                    logz[a - 1] + (t - a + 1) / (b - a + 1) * (logz[b] - logz[a - 1]))
-            w = torch.stack([torch.exp(-d / tau) for _, d in ends]).amax(0)
-            k = torch.exp(w * (line - logz[a:b]))
+            near = [t - a + 1] if a > 0 else []                                     # frames from each neighbour
+            near += [b - t] if b < T else []
+            w = torch.stack([torch.exp(-d / tau) for d in near]).amax(0)
+            k = torch.exp(w * (line[a:b] - logz[a:b]))
             root[p, a:b, 0] *= k
             root[p, a:b, 2] *= k
     return replace(motion, root_pos=root)
