@@ -17,6 +17,7 @@ from .ground import CONTACT_JOINTS, foot_clearance
 from .motion import Motion
 from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, rotation_between
 from .skeleton import JOINT_NAMES, PARENTS
+from .unseen_spans import run_lengths, run_starts
 from .windows import window_starts
 
 # per leg: hip, knee, ankle joint indices and the two contact channels (ankle, foot) of the leg
@@ -26,16 +27,9 @@ LEGS = tuple((tuple(JOINT_NAMES.index(f"{side}_{j}") for j in ("hip", "knee", "a
 
 def unknown_runs(known: Tensor) -> list[tuple[int, int]]:
     """Maximal runs [a, b) of False in a (T,) bool mask, in order."""
-    runs, start = [], None
-    for t, k in enumerate(known.tolist()):
-        if not k and start is None:
-            start = t
-        elif k and start is not None:
-            runs.append((start, t))
-            start = None
-    if start is not None:
-        runs.append((start, len(known)))
-    return runs
+    unknown = ~known.bool()
+    lengths = run_lengths(unknown)
+    return [(a, a + int(lengths[a])) for a in torch.nonzero(run_starts(unknown)).flatten().tolist()]
 
 
 def _run_weights(a: int, b: int, T: int, dtype) -> tuple[Tensor, Tensor]:

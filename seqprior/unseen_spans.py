@@ -22,6 +22,8 @@ def run_starts(mask: Tensor) -> Tensor:
 def run_lengths(mask: Tensor) -> Tensor:
     """The length of the run of True each element lies in along the last axis, 0 where False.
     mask (..., T) bool -> (..., T) long."""
+    if mask.numel() == 0:
+        return torch.zeros(mask.shape, dtype=torch.long)
     T = mask.shape[-1]
     m = mask.reshape(-1, T)
     run_id = torch.cumsum(run_starts(m).flatten(), 0).reshape(m.shape) * m        # 0 outside runs
