@@ -34,6 +34,7 @@ from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, mo
 from .progress import tick
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
 from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
+from .unseen_spans import grow_in_time
 
 SCALE_RANGE = (0.6, 1.3)   # free bone scales (torso, arms, legs); CMU torsos retarget to ~0.7
 TORSO_JOINTS = ("pelvis", "left_hip", "right_hip", "spine1", "spine2", "spine3", "neck", "left_collar",
@@ -234,9 +235,9 @@ def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, 
 def feet_unseen(kp: Tensor, fmt: KeypointFormat, fps: float, reach_s: float = 0.2) -> Tensor:
     """1 in frames where no foot keypoint (ankles, heels, toes) is seen within ``reach_s`` seconds, else 0
     (a foot lost for a few frames leaves the height it gave). kp (B, T, K, 3) -> (B, T)."""
-    seen = (to_canonical(kp, fmt)[..., FOOT_KEYPOINTS, 2] > 0).any(-1).to(kp.dtype)   # (B, T)
-    r = max(0, round(reach_s * fps))
-    return 1 - torch.nn.functional.max_pool1d(seen[:, None], 2 * r + 1, 1, r)[:, 0]
+    seen = (to_canonical(kp, fmt)[..., FOOT_KEYPOINTS, 2] > 0).any(-1)               # (B, T)
+    near = grow_in_time(seen[..., None], max(0, round(reach_s * fps)))[..., 0]
+    return (~near).to(kp.dtype)
 
 
 def pixels_per_metre(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> Tensor:
