@@ -129,21 +129,43 @@ def contact_sheet(motions: Motion, n_frames: int = 6, kp2d=None, image_size: tup
     return tile(cells, len(frames) * (1 if kp2d is None else 2))
 
 
+def view_box(points: np.ndarray, width: int, height: int, margin: float = 0.12) -> tuple[float, float, float, float]:
+    """The part of the image a preview shows: the box around every finite point (N, 2) in pixels, grown
+    by ``margin`` of its longer side on each side (a person is often a small part of the frame, and a
+    skeleton may reach past the image's edge); the whole image when there are no points.
+    -> (x0, y0, w, h) pixels."""
+    pts = points[np.isfinite(points).all(-1)]
+    if len(pts) == 0:
+        return 0.0, 0.0, float(width), float(height)
+    lo, hi = pts.min(0), pts.max(0)
+    pad = margin * max(float((hi - lo).max()), 1.0)
+    lo, hi = lo - pad, hi + pad
+    return float(lo[0]), float(lo[1]), float(hi[0] - lo[0]), float(hi[1] - lo[1])
+
+
 def render_overlay_frames(joints_uv, kp, width: int, height: int, parents=PARENTS,
-                          max_side: int = 480) -> list[np.ndarray]:
-    """Projected skeleton over the input keypoints, one image per frame, downscaled so the longer side is
-    at most ``max_side``. joints_uv (T, J, 2) pixels, kp (T, K, 3) pixels + confidence (0 = missing)."""
+                          max_side: int = 480, crop: bool = True) -> list[np.ndarray]:
+    """Projected skeleton over the input keypoints, one image per frame, scaled so the longer side is
+    ``max_side`` (never enlarged more than 4 x); ``crop``: of the part of the image the person uses over
+    the whole clip (``view_box``; one box for every frame, so an animation does not jump), else of the
+    whole image (never enlarged). joints_uv (T, J, 2) pixels, kp (T, K, 3) pixels + confidence (0 = missing)."""
     uv, kp = _np(joints_uv), _np(kp)
-    s = min(1.0, max_side / max(width, height))
-    size = (max(int(round(height * s)), 1), max(int(round(width * s)), 1), 3)
+    if crop:
+        x0, y0, w, h = view_box(np.concatenate([uv.reshape(-1, 2), kp[kp[..., 2] > 0][:, :2]]), width, height)
+        s = min(4.0, max_side / max(w, h))
+    else:
+        x0, y0, w, h = 0.0, 0.0, float(width), float(height)
+        s = min(1.0, max_side / max(w, h))
+    size = (max(int(round(h * s)), 1), max(int(round(w * s)), 1), 3)
+    off = np.array([x0, y0])                                                   # image pixels -> canvas
     colors = side_colors() if uv.shape[1] == len(PARENTS) else CENTRE
     frames = []
     for t in range(len(uv)):
         img = np.full(size, (30, 30, 30), np.uint8)
         for x, y, c in kp[t]:
             if c > 0:
-                draw_circle(img, (x * s, y * s), 3, (250, 210, 60))
-        frames.append(draw_skeleton_2d(img, uv[t] * s, parents, colors, 2))
+                draw_circle(img, (np.array([x, y]) - off) * s, 3, (250, 210, 60))
+        frames.append(draw_skeleton_2d(img, (uv[t] - off) * s, parents, colors, 2))
     return frames
 
 

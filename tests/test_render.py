@@ -79,7 +79,7 @@ def test_overlay_frames_and_animation_files(tmp_path):
     cam = Camera.from_image(640, 480)
     uv, _ = cam.project(m.fk()[0][0])
     kp = torch.cat([uv[:, :17], torch.ones(5, 17, 1)], -1)
-    frames = rd.render_overlay_frames(uv, kp, 640, 480, max_side=320)
+    frames = rd.render_overlay_frames(uv, kp, 640, 480, max_side=320, crop=False)
     assert len(frames) == 5 and frames[0].shape == (240, 320, 3)
     rd.write_animation(tmp_path / "a.gif", frames, fps=10)
     data = (tmp_path / "a.gif").read_bytes()
@@ -89,6 +89,18 @@ def test_overlay_frames_and_animation_files(tmp_path):
     assert _decode_png((tmp_path / "a.png").read_bytes()).shape == (240, 5 * 320 + 4 * 2, 3)
     with pytest.raises(rd.RenderError, match="unsupported"):
         rd.write_animation(tmp_path / "a.avi", frames)
+
+
+def test_overlay_crops_to_the_person_with_one_box_for_the_clip():
+    uv = torch.tensor([[[100.0, 200.0], [140.0, 300.0]], [[120.0, 210.0], [160.0, 320.0]]])   # (T, J, 2)
+    kp = torch.tensor([[[90.0, 190.0, 1.0]], [[500.0, 900.0, 0.0]]])                       # a missing one far off
+    x0, y0, w, h = rd.view_box(np.concatenate([uv.reshape(-1, 2).numpy(), kp[kp[..., 2] > 0][:, :2].numpy()]), 1920, 1080)
+    pad = 0.12 * 130                                                                         # longer side 320 - 190
+    assert np.allclose([x0, y0, w, h], [90 - pad, 190 - pad, 70 + 2 * pad, 130 + 2 * pad])
+    frames = rd.render_overlay_frames(uv, kp, 1920, 1080, parents=[-1, 0], max_side=200)
+    assert len(frames) == 2 and frames[0].shape == (200, round((70 + 2 * pad) * 200 / (130 + 2 * pad)), 3)
+    assert (frames[0] != frames[0][0, 0]).any(axis=-1).mean() > 0.01                        # the person is drawn
+    assert rd.view_box(np.full((3, 2), np.nan), 640, 480) == (0.0, 0.0, 640.0, 480.0)       # nothing: whole image
 
 
 def test_gif_decodes_to_quantised_frames(tmp_path):
