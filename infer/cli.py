@@ -21,7 +21,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30; other rates than 30 are "
                     "reconstructed at 30 and resampled back)")
     ap.add_argument("--method", choices=("prior", "fit"), default="prior")
-    ap.add_argument("--steps", type=int, help="denoising steps (default: 10)")
+    ap.add_argument("--steps", type=int, help="denoising steps (default: 5, ReconstructConfig.steps)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     ap.add_argument("--checkpoint", type=Path, help="prior checkpoint (default: the shipped one)")

@@ -36,9 +36,12 @@ from .windows import blend_windows, split_windows, window_starts
 
 @dataclass(frozen=True)
 class ReconstructConfig:
-    steps: int = 10                  # denoising steps when the caller gives none (8 clips, 4 s, four
-                                     # scenarios: 3, 5 and 10 steps within 1 mm of each other; the
-                                     # lifter and the refinement decide most of the result)
+    steps: int = 5                   # denoising steps when the caller gives none: the lifter and the
+                                     # refinement decide most of the result. 5 against 10 on held-out
+                                     # motion, hidden joints / WA mm: twelve 4 s segments 103.5 / 93.4 vs
+                                     # 104.1 / 92.7, six 8 s 95.0 / 126.1 vs 95.9 / 131.5, twenty-two 2 s
+                                     # 93.9 / 82.4 vs 94.8 / 82.8; the benchmark's 4 s cases 95.4 vs 95.0
+                                     # (trained-on 77.3 vs 73.9); the 40 s clip's CLI 2.31 vs 2.49 s
     overlap: float = 0.25            # fraction of a window shared with the next
     guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
