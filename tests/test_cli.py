@@ -116,3 +116,11 @@ def test_progress_line_counts_every_step(method, openpose_dir, tmp_path, capsys,
     assert total > 100
     lines = capsys.readouterr().err.strip().splitlines()          # not a terminal: whole lines
     assert lines[-1].startswith(f"{method} {total}/{total} (100%)"), lines
+
+
+def test_help_states_the_reconstruction_default_steps(capsys):
+    from infer.cli import parse_args
+    from seqprior.reconstruct import ReconstructConfig
+    with pytest.raises(SystemExit):
+        parse_args(["--help"])                            # the CLI writes the default out, not imported
+    assert f"(default: {ReconstructConfig().steps}, ReconstructConfig.steps)" in " ".join(capsys.readouterr().out.split())
