@@ -51,6 +51,10 @@ class DataConfig:
     reverse_prob: float = 0.0                 # windows played backwards (kinematics stay plausible: a
                                               # walk reversed is a walk backwards)
     speed_range: tuple[float, float] = (0.8, 1.25)
+    short_clip_speed: float | None = 0.5      # a clip shorter than a window's span at the drawn speed is
+                                              # played slower to fill it, down to this speed (CMU's runs
+                                              # are 1.1-1.4 s, most walks 2.3-2.6 s: with None they are
+                                              # skipped, as in the shipped stages)
     position_range: float = 3.0               # metres, random ground-plane placement of BVH windows
     source_markers: bool = False              # BVH windows: 2D markers where the source skeleton puts
                                               # them (real proportions), not where ours does
@@ -127,10 +131,13 @@ class MotionWindows:
 
     def __init__(self, clips: list[Motion], frames: int, speed_range: tuple[float, float] = (1.0, 1.0),
                  mirror_prob: float = 0.0, position_range: float = 0.0,
-                 residuals: list[Tensor | None] | None = None, reverse_prob: float = 0.0):
+                 residuals: list[Tensor | None] | None = None, reverse_prob: float = 0.0,
+                 short_clip_speed: float | None = None):
         self.T, self.speed_range, self.reverse_prob = frames, speed_range, reverse_prob
         self.mirror_prob, self.position_range = mirror_prob, position_range
-        need = math.ceil(frames * max(speed_range))
+        # a clip needs a window at the top speed, or, with short_clip_speed, one at that speed (slower
+        # windows of it then span the whole clip)
+        need = math.ceil(frames * (max(speed_range) if short_clip_speed is None else short_clip_speed))
         if residuals is not None:
             residuals = [r if r is not None else torch.zeros(c.frames, NUM_CANONICAL, 3)
                          for c, r in zip(clips, residuals) if c.frames >= need]
@@ -159,8 +166,10 @@ class MotionWindows:
         g, T = generator, self.T
         speed = self.speed_range[0] + (self.speed_range[1] - self.speed_range[0]) * torch.rand(n, generator=g)
         span = (T * speed).round().clamp(min=2)                                  # source frames per window
-        # clips drawn by length, so every frame is about equally likely
-        clip = torch.multinomial(self.lengths.float(), n, replacement=True, generator=g)
+        # clips drawn by length (a short clip's window holds all of it: as if it were a window long),
+        # so every frame is about equally likely
+        clip = torch.multinomial(self.lengths.float().clamp(min=T), n, replacement=True, generator=g)
+        span = torch.minimum(span, self.lengths[clip].float())
         start = (torch.rand(n, generator=g) * (self.lengths[clip] - span + 1)).floor()
         s = start[:, None] + torch.linspace(0, 1, T)[None] * (span[:, None] - 1)   # (n, T) source times
         if self.reverse_prob > 0:
@@ -235,7 +244,7 @@ def _windows(pairs: list, cfg: DataConfig, augment: bool = True) -> MotionWindow
     if not augment:
         return MotionWindows(clips, cfg.frames, position_range=cfg.position_range, residuals=residuals)
     return MotionWindows(clips, cfg.frames, cfg.speed_range, cfg.mirror_prob, cfg.position_range, residuals,
-                         reverse_prob=cfg.reverse_prob)
+                         reverse_prob=cfg.reverse_prob, short_clip_speed=cfg.short_clip_speed)
 
 
 def _draw_formats(n: int, cfg: DataConfig, g: torch.Generator) -> list[str]:

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from seqprior.data import (Batch, DataConfig, MotionWindows, TrainingData, mirror_motion, place_motion,
+from seqprior.data import (Batch, DataConfig, DataError, MotionWindows, TrainingData, mirror_motion, place_motion,
                            validation_batches)
 from seqprior.motion import FEATURE_DIM, Motion
 from seqprior.rotations import axis_rotation, yaw_matrix
@@ -90,6 +90,21 @@ def test_windows_speed_resample():
     eye = torch.eye(3).expand_as(R)
     assert torch.allclose(R @ R.transpose(-1, -2), eye, atol=1e-5)  # resampled rotations stay rotations
     assert set(m.contacts.unique().tolist()) <= {0.0, 1.0}
+
+
+def test_windows_slow_a_short_clip_down_to_fill_them():
+    clip = long_clip(T=20)
+    clip.root_pos[..., 0] = 0                                         # straight on at 1.1 m/s
+    for too_short in ({"speed_range": (0.8, 1.25)}, {"short_clip_speed": 0.7}):   # 32 or 23 frames needed
+        with pytest.raises(DataError):
+            MotionWindows([clip], frames=32, **too_short)
+    win = MotionWindows([clip], frames=32, speed_range=(0.8, 1.25), short_clip_speed=0.5)
+    m = win.sample(4, torch.Generator().manual_seed(1))
+    # every window is the whole clip (20 frames), resampled to 32: the first and last frames are the clip's
+    assert torch.allclose(m.rot[:, 0, 1:], clip.rot[0, 0, 1:].expand(4, -1, -1, -1), atol=1e-5)
+    assert torch.allclose(m.rot[:, -1, 1:], clip.rot[0, -1, 1:].expand(4, -1, -1, -1), atol=1e-5)
+    step = (m.root_pos[:, 1:] - m.root_pos[:, :-1])[..., [0, 2]].norm(dim=-1)
+    assert torch.allclose(step, torch.full_like(step, 1.1 / 30 * 19 / 31), atol=1e-4)   # 20 frames -> 32
 
 
 def test_mirror_twice_is_identity_and_mirrors_positions():
