@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 import torch
 from torch import Tensor
 
-from .rotations import matrix_to_rot6d, rot6d_to_matrix
+from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, rot6d_to_matrix
 from .skeleton import NUM_JOINTS, NUM_SCALES, SKELETON, forward_kinematics, scaled_offsets
 
 ROOT_POS = slice(0, 3)
@@ -127,13 +127,27 @@ def smooth_in_time(x: Tensor, passes: int) -> Tensor:
     return x
 
 
+def smooth_rotations(R: Tensor, passes: int) -> Tensor:
+    """``passes`` passes of the [1, 2, 1] / 4 filter along time on the rotation group: each frame turned
+    by the weighted mean of its neighbours' rotations relative to it, R_t exp((log(R_t^T R_t-1) +
+    log(R_t^T R_t+1)) / 4), ends replicated. A neighbour that differs by a twist about a bone turns the
+    frame about that bone only, so the joints below stay put (averaging 6D vectors made a half-turn
+    twist between two frames a bend: a wrist 0.96 m off for a frame). (B, T, ..., 3, 3) -> same."""
+    for _ in range(passes):
+        Rt = R.transpose(-1, -2)
+        prev = torch.cat([R[:, :1], R[:, :-1]], 1)
+        nxt = torch.cat([R[:, 1:], R[:, -1:]], 1)
+        R = R @ axis_angle_to_matrix(0.25 * (matrix_to_axis_angle(Rt @ prev) + matrix_to_axis_angle(Rt @ nxt)))
+    return R
+
+
 def smooth_motion(motion: Motion, passes: int) -> Motion:
-    """``smooth_in_time`` over root positions and rotations (through their 6D, re-orthonormalised);
-    contacts and scales kept. Batch-first Motion in, same out."""
+    """``smooth_in_time`` over root positions and ``smooth_rotations`` over rotations; contacts and
+    scales kept. Batch-first Motion in, same out."""
     if passes <= 0:
         return motion
     return replace(motion, root_pos=smooth_in_time(motion.root_pos, passes),
-                   rot=rot6d_to_matrix(smooth_in_time(matrix_to_rot6d(motion.rot), passes)))
+                   rot=smooth_rotations(motion.rot, passes))
 
 
 def keyframes(T: int, stride: int) -> Tensor:
