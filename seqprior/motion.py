@@ -133,11 +133,14 @@ def smooth_rotations(R: Tensor, passes: int) -> Tensor:
     log(R_t^T R_t+1)) / 4), ends replicated. A neighbour that differs by a twist about a bone turns the
     frame about that bone only, so the joints below stay put (averaging 6D vectors made a half-turn
     twist between two frames a bend: a wrist 0.96 m off for a frame). (B, T, ..., 3, 3) -> same."""
+    if R.shape[1] < 2:
+        return R
     for _ in range(passes):
-        Rt = R.transpose(-1, -2)
-        prev = torch.cat([R[:, :1], R[:, :-1]], 1)
-        nxt = torch.cat([R[:, 1:], R[:, -1:]], 1)
-        R = R @ axis_angle_to_matrix(0.25 * (matrix_to_axis_angle(Rt @ prev) + matrix_to_axis_angle(Rt @ nxt)))
+        step = matrix_to_axis_angle(R[:, :-1].transpose(-1, -2) @ R[:, 1:])      # log(R_t^T R_t+1), T-1
+        zero = torch.zeros_like(step[:, :1])
+        # log(R_t^T R_t-1) = -log(R_t-1^T R_t): one log per pass
+        mean = 0.25 * (torch.cat([step, zero], 1) - torch.cat([zero, step], 1))
+        R = R @ axis_angle_to_matrix(mean)
     return R
 
 
