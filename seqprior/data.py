@@ -54,7 +54,7 @@ class DataConfig:
     short_clip_speed: float | None = 0.5      # a clip shorter than a window's span at the drawn speed is
                                               # played slower to fill it, down to this speed (CMU's runs
                                               # are 1.1-1.4 s, most walks 2.3-2.6 s: with None they are
-                                              # skipped, as in the shipped stages)
+                                              # skipped, as in every shipped stage before 8)
     position_range: float = 3.0               # metres, random ground-plane placement of BVH windows
     source_markers: bool = False              # BVH windows: 2D markers where the source skeleton puts
                                               # them (real proportions), not where ours does

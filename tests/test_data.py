@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from seqprior.data import (Batch, DataConfig, DataError, MotionWindows, TrainingData, mirror_motion, place_motion,
-                           validation_batches)
+from seqprior.data import (Batch, DataConfig, DataError, MotionWindows, TrainingData, mirror_motion,
+                           place_motion, validation_batches)
 from seqprior.motion import FEATURE_DIM, Motion
 from seqprior.rotations import axis_rotation, yaw_matrix
 
