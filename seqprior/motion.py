@@ -159,14 +159,48 @@ def keyframes(T: int, stride: int) -> Tensor:
     return idx if int(idx[-1]) == T - 1 else torch.cat([idx, torch.tensor([T - 1])])
 
 
-def interpolate_frames(x: Tensor, idx: Tensor, T: int) -> Tensor:
-    """Values at frames ``idx`` (N,) to every frame of T, linearly. x (B, N, ...) -> (B, T, ...)."""
+def _keyframe_weights(idx: Tensor, T: int) -> tuple[Tensor, Tensor, Tensor]:
+    """For every frame of T, the keyframes (indices into ``idx`` (N,)) either side, (T,) long each,
+    and the weight (T,) of the later one; frames outside the keyframes take the nearest."""
     t = torch.arange(T)
     lo = (torch.searchsorted(idx, t, right=True) - 1).clamp(0, len(idx) - 1)
     hi = (lo + 1).clamp(max=len(idx) - 1)
-    w = ((t - idx[lo]).to(x.dtype) / (idx[hi] - idx[lo]).clamp(min=1).to(x.dtype)).clamp(0, 1)
-    w = w.reshape(1, T, *([1] * (x.dim() - 2)))
+    w = ((t - idx[lo]).double() / (idx[hi] - idx[lo]).clamp(min=1).double()).clamp(0, 1)
+    return lo, hi, w
+
+
+def interpolate_frames(x: Tensor, idx: Tensor, T: int) -> Tensor:
+    """Values at frames ``idx`` (N,) to every frame of T, linearly. x (B, N, ...) -> (B, T, ...)."""
+    lo, hi, w = _keyframe_weights(idx, T)
+    w = w.to(x.dtype).reshape(1, T, *([1] * (x.dim() - 2)))
     return x[:, lo] * (1 - w) + x[:, hi] * w
+
+
+def _rotation_spline(R: Tensor, lo: Tensor, hi: Tensor, w: Tensor, cubic: bool) -> Tensor:
+    """Rotations R (B, T, ..., 3, 3) between frames lo and hi (N,) at weights w (N,) of hi, in the
+    tangent space of R[lo]: the shortest arc R_lo exp(w log(R_lo^T R_hi)), or with ``cubic`` a
+    Catmull-Rom spline through the neighbours' logs there (ends extended linearly), so a constant
+    turn stays exact. A twist about a bone stays a twist (a 6D blend of a half-turn twist is a bend).
+    -> (B, N, ..., 3, 3)."""
+    T = R.shape[1]
+    a = R[:, lo]
+    rel = lambda k: matrix_to_axis_angle(a.transpose(-1, -2) @ R[:, k])     # noqa: E731  (B, N, ..., 3)
+    vb = rel(hi)
+    w = w.to(R.dtype).reshape(1, -1, *([1] * (vb.dim() - 2)))
+    if not cubic or T < 3:
+        return a @ axis_angle_to_matrix(w * vb)
+    first, last = (lo == 0).reshape(w.shape), (hi == T - 1).reshape(w.shape)
+    v0 = torch.where(first, -vb, rel((lo - 1).clamp(min=0)))                 # log at lo - 1
+    v3 = torch.where(last, 2 * vb, rel((hi + 1).clamp(max=T - 1)))           # log at hi + 1
+    c = 0.5 * ((vb - v0) * w + (2 * v0 + 4 * vb - v3) * w ** 2 + (v3 - v0 - 3 * vb) * w ** 3)
+    return a @ axis_angle_to_matrix(c)
+
+
+def interpolate_rotations(R: Tensor, idx: Tensor, T: int) -> Tensor:
+    """Rotations at frames ``idx`` (N,) to every frame of T along the shortest arc between
+    neighbouring keyframes. R (B, N, ..., 3, 3) -> (B, T, ..., 3, 3)."""
+    lo, hi, w = _keyframe_weights(idx, T)
+    return _rotation_spline(R, lo, hi, w, cubic=False)
 
 
 def same_rate(fps: float, other: float) -> bool:
@@ -206,11 +240,12 @@ def resample_time(x: Tensor, pos: Tensor, cubic: bool = False) -> Tensor:
 
 def resample_motion(motion: Motion, fps: float, frames: int | None = None) -> Motion:
     """The same motion at another frame rate (``frames`` frames, else as many as cover it): root
-    positions and rotations through their 6D (re-orthonormalised) by Catmull-Rom, contacts linearly.
-    Batch-first Motion in, same out."""
+    positions and rotations (on the rotation group, ``_rotation_spline``) by Catmull-Rom, contacts
+    linearly. Batch-first Motion in, same out."""
     pos = source_positions(motion.frames, motion.fps, fps, frames)
+    lo, hi, w = bracket(pos, motion.frames)
     return replace(motion, root_pos=resample_time(motion.root_pos, pos, cubic=True),
-                   rot=rot6d_to_matrix(resample_time(matrix_to_rot6d(motion.rot), pos, cubic=True)),
+                   rot=_rotation_spline(motion.rot, lo, hi, w, cubic=True),
                    contacts=resample_time(motion.contacts, pos), fps=fps)
 
 
@@ -222,21 +257,21 @@ def motion_at(motion: Motion, idx: Tensor, fps: float) -> Motion:
 
 def motion_from_keyframes(motion: Motion, idx: Tensor, T: int, fps: float) -> Motion:
     """Inverse of ``motion_at``: a motion known at frames ``idx`` to every frame of T at ``fps``, root
-    positions, contacts and 6D rotations interpolated linearly (rotations re-orthonormalised)."""
+    positions and contacts interpolated linearly, rotations along the shortest arc."""
     return replace(motion, root_pos=interpolate_frames(motion.root_pos, idx, T),
-                   rot=rot6d_to_matrix(interpolate_frames(matrix_to_rot6d(motion.rot), idx, T)),
+                   rot=interpolate_rotations(motion.rot, idx, T),
                    contacts=interpolate_frames(motion.contacts, idx, T), fps=fps)
 
 
 def correction_from_keyframes(base: Motion, fitted: Motion, idx: Tensor) -> Motion:
     """``base`` (every frame) changed as ``fitted`` (``base`` at frames ``idx`` (N,), then refined) changed
     it: the keyframes' root offsets and local rotation changes (dR = R_fitted R_base^T, column vectors,
-    interpolated in 6D) spread to the frames between, so ``base``'s own motion between keyframes is kept;
+    interpolated along the shortest arc) spread to the frames between, so ``base``'s own motion between keyframes is kept;
     bone scales from ``fitted``. Exact at the keyframes."""
     T = base.frames
     d_root = interpolate_frames(fitted.root_pos - base.root_pos[:, idx], idx, T)          # (B, T, 3)
     d_rot = fitted.rot @ base.rot[:, idx].transpose(-1, -2)                              # (B, N, 22, 3, 3)
-    d_rot = rot6d_to_matrix(interpolate_frames(matrix_to_rot6d(d_rot), idx, T))          # (B, T, 22, 3, 3)
+    d_rot = interpolate_rotations(d_rot, idx, T)                                         # (B, T, 22, 3, 3)
     return replace(base, root_pos=base.root_pos + d_root, rot=d_rot @ base.rot, scales=fitted.scales)
 
 

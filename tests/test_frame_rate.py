@@ -43,6 +43,12 @@ def test_motion_resampling_round_trip_float64():
     assert geodesic_angle(R, _spin(21, 60.0).rot[0]).max() < 1e-3
 
 
+def test_resampled_rotations_keep_a_constant_turn_exactly_float64():
+    # the spline runs through the rotations' logs relative to each frame: a constant turn stays constant
+    up = resample_motion(_spin(11, 30.0), 60.0)
+    assert torch.allclose(up.rot, _spin(21, 60.0).rot, atol=1e-9)
+
+
 def test_cubic_upsampling_keeps_linear_motion_and_has_no_acceleration_spikes():
     t = torch.arange(11, dtype=torch.float64)
     x = torch.stack([torch.sin(0.3 * t), 2 * t - 1], -1)[None]                     # (1, 11, 2)

@@ -225,25 +225,45 @@ def test_smooth_in_time_keeps_constants_and_lines_and_damps_jitter():
     assert smooth_in_time(jitter, 0) is jitter
 
 
-def test_smoothing_a_half_turn_twist_moves_no_joint_below_it():
-    # the ankle turned half a turn about the (oblique) bone to the toes from one frame to the next: no
-    # joint moves, and smoothing must not turn the twist into a bend (the 6D average did so: a wrist
-    # 0.96 m off for a frame in the dance example)
-    from seqprior.motion import Motion, smooth_in_time, smooth_motion
-    from seqprior.rotations import axis_angle_to_matrix, matrix_to_rot6d, rot6d_to_matrix
+def _half_turn_twist(T: int = 6):
+    """float64 motion whose left ankle turns half a turn (3.12 rad) about the (oblique) bone to the toes
+    from frame 2 to frame 3: no joint moves at all."""
+    from seqprior.motion import Motion
+    from seqprior.rotations import axis_angle_to_matrix
     from seqprior.skeleton import JOINT_NAMES, scaled_offsets
-    T, ankle, foot = 6, JOINT_NAMES.index("left_ankle"), JOINT_NAMES.index("left_foot")
+    ankle, foot = JOINT_NAMES.index("left_ankle"), JOINT_NAMES.index("left_foot")
     f64 = dict(dtype=torch.float64)
     rot = torch.eye(3, **f64).repeat(1, T, 22, 1, 1)
     rot[0, :, ankle] = axis_angle_to_matrix(torch.tensor([0.3, 0.2, 0.1], **f64))
     bone = scaled_offsets(torch.ones(1, 4, **f64))[0, foot]                      # in the ankle's frame
     rot[0, 3:, ankle] = rot[0, 3:, ankle] @ axis_angle_to_matrix(bone / bone.norm() * 3.12)
-    m = Motion(torch.zeros(1, T, 3, **f64), rot, torch.zeros(1, T, 4, **f64), torch.ones(1, 4, **f64), 30.0)
+    return Motion(torch.zeros(1, T, 3, **f64), rot, torch.zeros(1, T, 4, **f64), torch.ones(1, 4, **f64), 30.0)
+
+
+def test_smoothing_a_half_turn_twist_moves_no_joint_below_it():
+    # smoothing must not turn the twist into a bend (the 6D average did so: a wrist 0.96 m off for a
+    # frame in the dance example)
+    from seqprior.motion import smooth_in_time, smooth_motion
+    from seqprior.rotations import matrix_to_rot6d, rot6d_to_matrix
+    m = _half_turn_twist()
     joints = m.fk()[0]
     assert torch.allclose(joints[:, 3], joints[:, 2], atol=1e-9)                 # the twist moved nothing
     assert (smooth_motion(m, 3).fk()[0] - joints).norm(dim=-1).max() < 1e-6
-    bent = replace(m, rot=rot6d_to_matrix(smooth_in_time(matrix_to_rot6d(rot), 3))).fk()[0]
+    bent = replace(m, rot=rot6d_to_matrix(smooth_in_time(matrix_to_rot6d(m.rot), 3))).fk()[0]
     assert (bent - joints).norm(dim=-1).max() > 0.02                             # what the 6D average did
+
+
+def test_interpolating_and_resampling_a_half_turn_twist_moves_no_joint_below_it():
+    # keyframes spread to the frames between (the fit's stride) and resampling to another frame rate
+    # turn the twist about the bone too, never through a bend
+    from seqprior.motion import keyframes, motion_at, motion_from_keyframes, resample_motion
+    m = _half_turn_twist()
+    still = m.fk()[0][:, :1]                                                     # (1, 1, 22, 3): every frame
+    idx = keyframes(m.frames, 3)                                                 # 0, 3, 5: the twist between 0 and 3
+    up = motion_from_keyframes(motion_at(m, idx, 10.0), idx, m.frames, 30.0)
+    assert (up.fk()[0] - still).norm(dim=-1).max() < 1e-9
+    for fps in (60.0, 24.0):
+        assert (resample_motion(m, fps).fk()[0] - still).norm(dim=-1).max() < 1e-9
 
 
 def test_mirror_averaged_lift_is_mirror_equivariant():
