@@ -266,8 +266,8 @@ def motion_from_keyframes(motion: Motion, idx: Tensor, T: int, fps: float) -> Mo
 def correction_from_keyframes(base: Motion, fitted: Motion, idx: Tensor) -> Motion:
     """``base`` (every frame) changed as ``fitted`` (``base`` at frames ``idx`` (N,), then refined) changed
     it: the keyframes' root offsets and local rotation changes (dR = R_fitted R_base^T, column vectors,
-    interpolated along the shortest arc) spread to the frames between, so ``base``'s own motion between keyframes is kept;
-    bone scales from ``fitted``. Exact at the keyframes."""
+    interpolated along the shortest arc) spread to the frames between, so ``base``'s own motion between
+    keyframes is kept; bone scales from ``fitted``. Exact at the keyframes."""
     T = base.frames
     d_root = interpolate_frames(fitted.root_pos - base.root_pos[:, idx], idx, T)          # (B, T, 3)
     d_rot = fitted.rot @ base.rot[:, idx].transpose(-1, -2)                              # (B, N, 22, 3, 3)
