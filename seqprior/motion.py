@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from .rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, rot6d_to_matrix
-from .skeleton import NUM_JOINTS, NUM_SCALES, SKELETON, forward_kinematics, scaled_offsets
+from .skeleton import NUM_JOINTS, NUM_SCALES, SKELETON, forward_kinematics, global_to_local, scaled_offsets
 
 ROOT_POS = slice(0, 3)
 ROOT_ROT = slice(3, 9)
@@ -145,12 +145,16 @@ def smooth_rotations(R: Tensor, passes: int) -> Tensor:
 
 
 def smooth_motion(motion: Motion, passes: int) -> Motion:
-    """``smooth_in_time`` over root positions and ``smooth_rotations`` over rotations; contacts and
-    scales kept. Batch-first Motion in, same out."""
+    """``smooth_in_time`` over root positions and ``smooth_rotations`` over the joints' world
+    orientations, taken back to local rotations; contacts and scales kept. World orientations, because
+    a parent's half-turn twist undone by its child's rotation between two frames moves no joint, and
+    smoothing the two local rotations apart broke that (a 0.71 m one-frame jump in a dance).
+    Batch-first Motion in, same out."""
     if passes <= 0:
         return motion
+    glob = smooth_rotations(motion.fk()[1], passes)                              # (B, T, J, 3, 3)
     return replace(motion, root_pos=smooth_in_time(motion.root_pos, passes),
-                   rot=smooth_rotations(motion.rot, passes))
+                   rot=global_to_local(glob).to(motion.rot.dtype))
 
 
 def keyframes(T: int, stride: int) -> Tensor:

@@ -253,6 +253,31 @@ def test_smoothing_a_half_turn_twist_moves_no_joint_below_it():
     assert (bent - joints).norm(dim=-1).max() > 0.02                             # what the 6D average did
 
 
+def test_smoothing_a_twist_the_child_undoes_makes_no_jump():
+    # from frame 3 on the knee is turned 3.0 rad about its bone to the ankle (which moves no joint) and
+    # the ankle's local rotation turned back by 3.3 rad about it: only the foot turns, by 0.3 rad. The
+    # ankle's local change, over half a turn, has its log the other way round, so smoothing each local
+    # rotation on its own turns knee and ankle the same way (a 0.71 m jump in the dance example)
+    from seqprior.motion import Motion, smooth_motion, smooth_rotations
+    from seqprior.rotations import axis_angle_to_matrix
+    from seqprior.skeleton import JOINT_NAMES, scaled_offsets
+    T, knee, ankle = 6, JOINT_NAMES.index("left_knee"), JOINT_NAMES.index("left_ankle")
+    f64 = dict(dtype=torch.float64)
+    rot = torch.eye(3, **f64).repeat(1, T, 22, 1, 1)
+    rot[0, :, knee] = axis_angle_to_matrix(torch.tensor([0.6, 0.1, -0.2], **f64))
+    rot[0, :, ankle] = axis_angle_to_matrix(torch.tensor([-0.3, 0.4, 0.2], **f64))
+    bone = scaled_offsets(torch.ones(1, 4, **f64))[0, ankle]
+    axis = bone / bone.norm()                                                    # in the knee's frame
+    rot[0, 3:, knee] = rot[0, 3:, knee] @ axis_angle_to_matrix(axis * 3.0)
+    rot[0, 3:, ankle] = axis_angle_to_matrix(axis * -3.3) @ rot[0, 3:, ankle]
+    m = Motion(torch.zeros(1, T, 3, **f64), rot, torch.zeros(1, T, 4, **f64), torch.ones(1, 4, **f64), 30.0)
+    step = lambda j: (j[:, 1:] - j[:, :-1]).norm(dim=-1).max()  # noqa: E731  largest per-frame joint move
+    joints = m.fk()[0]
+    assert step(smooth_motion(m, 3).fk()[0]) <= step(joints) + 1e-9
+    apart = replace(m, rot=smooth_rotations(m.rot, 3)).fk()[0]
+    assert step(apart) > 2 * step(joints)                                        # each local rotation alone
+
+
 def test_interpolating_and_resampling_a_half_turn_twist_moves_no_joint_below_it():
     # keyframes spread to the frames between (the fit's stride) and resampling to another frame rate
     # turn the twist about the bone too, never through a bend
