@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from seqprior.prior import Prior
+from seqprior.prior import DEFAULT_CHECKPOINT, Prior
 from train import cli as train_cli
 from train import lifter_cli
 
@@ -49,3 +49,21 @@ def test_shipped_training_configs_load():
         assert run.data.holdout == ("01_14", "05_20", "08_11", "09_12"), path.name
     assert load_lifter_run(configs[0].parent / "lifter_reversed.json").data.reverse_prob == 0.5
     assert load_lifter_run(configs[0].parent / "lifter_hidden_w3.json").train.hidden_weight == 3.0
+
+
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no shipped checkpoint")
+def test_shipped_prior_was_trained_with_the_config_the_readme_names():
+    """The shipped prior's last stage (README, Shipped checkpoint) is `prior_short_clips.json`: the
+    checkpoint records the model, diffusion, training and data configs it was trained with."""
+    import dataclasses
+    from seqprior.checkpoint import load_checkpoint
+    from seqprior.config import load_config
+    recorded = load_checkpoint(DEFAULT_CHECKPOINT)["config"]
+    run = load_config(DEFAULT_CHECKPOINT.parent.parent / "train" / "configs" / "prior_short_clips.json")
+    as_json = lambda x: json.loads(json.dumps(x))  # noqa: E731  (tuples and lists alike)
+    for section in ("model", "diffusion", "train", "data"):
+        given = dataclasses.asdict(getattr(run, section))
+        if section == "data":                                         # filled from --bvh, not the file
+            given.pop("bvh_dir"), recorded[section].pop("bvh_dir")
+        assert as_json(given) == as_json(recorded[section]), section
+    assert recorded["data"]["short_clip_speed"] == 0.5
