@@ -48,7 +48,7 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
-                                     "bad_preview", "bad_pitch"])
+                                     "bad_preview", "bad_pitch", "bad_size"])
 def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
@@ -70,9 +70,13 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         extra = ["--pitch", "down"]
     elif problem == "bad_preview":
         extra = ["--preview", str(tmp_path / "preview.bmp")]
+    elif problem == "bad_size":                    # the flag's own fault, not a missing camera.json
+        extra = ["--image-size", "0", "1080"]
     code = main([str(inp), "-o", str(out), "--checkpoint", str(tiny_checkpoint), *extra])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
+    if problem == "bad_size":
+        assert "--image-size must be positive" in err, err
     assert not out.exists() and not list(tmp_path.glob(".*tmp*"))
 
 
