@@ -64,6 +64,6 @@ def test_shipped_prior_was_trained_with_the_config_the_readme_names():
     for section in ("model", "diffusion", "train", "data"):
         given = dataclasses.asdict(getattr(run, section))
         if section == "data":                                         # filled from --bvh, not the file
-            given.pop("bvh_dir"), recorded[section].pop("bvh_dir")
+            del given["bvh_dir"], recorded[section]["bvh_dir"]
         assert as_json(given) == as_json(recorded[section]), section
     assert recorded["data"]["short_clip_speed"] == 0.5
