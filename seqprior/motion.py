@@ -196,8 +196,7 @@ def _rotation_spline(R: Tensor, lo: Tensor, hi: Tensor, w: Tensor, cubic: bool) 
     first, last = (lo == 0).reshape(w.shape), (hi == T - 1).reshape(w.shape)
     v0 = torch.where(first, -vb, rel((lo - 1).clamp(min=0)))                 # log at lo - 1
     v3 = torch.where(last, 2 * vb, rel((hi + 1).clamp(max=T - 1)))           # log at hi + 1
-    c = 0.5 * ((vb - v0) * w + (2 * v0 + 4 * vb - v3) * w ** 2 + (v3 - v0 - 3 * vb) * w ** 3)
-    return a @ axis_angle_to_matrix(c)
+    return a @ axis_angle_to_matrix(_catmull_rom(v0, torch.zeros_like(vb), vb, v3, w))   # R[lo]'s log is 0
 
 
 def interpolate_rotations(R: Tensor, idx: Tensor, T: int) -> Tensor:
@@ -239,7 +238,14 @@ def resample_time(x: Tensor, pos: Tensor, cubic: bool = False) -> Tensor:
         return a * (1 - w) + b * w
     ext = torch.cat([2 * x[:, :1] - x[:, 1:2], x, 2 * x[:, -1:] - x[:, -2:-1]], 1)     # (B, T + 2, ...)
     p0, p3 = ext[:, lo], ext[:, hi + 2]                                                  # x[lo - 1], x[hi + 1]
-    return 0.5 * (2 * a + (b - p0) * w + (2 * p0 - 5 * a + 4 * b - p3) * w ** 2 + (3 * a - p0 - 3 * b + p3) * w ** 3)
+    return _catmull_rom(p0, a, b, p3, w)
+
+
+def _catmull_rom(p0: Tensor, p1: Tensor, p2: Tensor, p3: Tensor, w: Tensor) -> Tensor:
+    """The Catmull-Rom spline between p1 and p2 through their neighbours p0 and p3, at weight w of p2
+    (all broadcast together): exact at p1 and p2, and a line stays a line."""
+    return 0.5 * (2 * p1 + (p2 - p0) * w + (2 * p0 - 5 * p1 + 4 * p2 - p3) * w ** 2
+                  + (3 * p1 - p0 - 3 * p2 + p3) * w ** 3)
 
 
 def resample_motion(motion: Motion, fps: float, frames: int | None = None) -> Motion:
