@@ -46,8 +46,6 @@ def main(argv=None) -> int:
         pitch = None if args.pitch is None else parse_pitch(args.pitch)
         if args.fps is not None and not args.fps > 0:
             raise InputError(f"--fps must be positive, got {args.fps}")
-        if args.image_size is not None and min(args.image_size) <= 0:
-            raise InputError(f"--image-size must be positive, got {args.image_size[0]} {args.image_size[1]}")
         kp = read_keypoints(args.input, fps=args.fps)
         camera, camera_note = resolve_camera(args.input, kp, args.image_size, args.focal, pitch)
         device = str(resolve_device(args.device))

@@ -45,6 +45,8 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     or None: camera.json's "pitch" if it has one, else level (the contract's default; a pitch the feet
     show clearly is then only named in the note). Returns the camera and a note on its pitch."""
     from .camera_pitch import with_estimated_pitch
+    if image_size is not None and min(image_size) <= 0:    # given, not unknown (0 read as "not given" below)
+        raise InputError(f"--image-size must be positive, got {image_size[0]} {image_size[1]}")
     cam = read_camera_json(input_path) if input_path.is_dir() else None
     cam = cam or {}
     width, height = image_size or (cam.get("width") or kp.width, cam.get("height") or kp.height)
