@@ -27,7 +27,7 @@ from .bvh import BVHError, bvh_forward_kinematics, read_bvh
 from .camera import Camera
 from .examples import LIMB_JOINTS
 from .ground import CONTACT_JOINTS, foot_clearance, foot_contacts
-from .keypoint_formats import CANONICAL, load_format, marker_positions
+from .keypoint_formats import CANONICAL, convention_shifts, load_format, marker_positions
 from .keypoints import Keypoints
 from .mocap_markers import source_feet, source_keypoints, source_limb_joints
 from .motion import Motion
@@ -95,9 +95,17 @@ def _split_gt(gv: Tensor, sizes: list[int]) -> list[Tensor]:
     return list(torch.split(gv, sizes, dim=1))
 
 
+def keypoint_shift(on_joints: bool) -> Tensor | None:
+    """Where the 2D keypoints sit: None for our detector-like markers (hips above and outside the
+    hip joints), else (25, 3) moving the hips, neck, heels and toes onto their joints, as a converter
+    from mocap puts them (``keypoint_formats.CONVENTION_GROUPS``)."""
+    return convention_shifts().sum(0) if on_joints else None
+
+
 def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS,
-             heights: tuple[float, float] = CAMERA_HEIGHTS) -> Clip:
-    """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle."""
+             heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False) -> Clip:
+    """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle;
+    ``on_joints``: its keypoints as ``keypoint_shift`` says."""
     clip = read_bvh(path)
     pos, glob = bvh_forward_kinematics(clip)
     n = int(round(clip.frames / clip.fps * fps))
@@ -105,7 +113,7 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
     t = (torch.arange(keep) + (n - keep) // 2) / fps
     idx = (t * clip.fps).round().long().clamp(max=clip.frames - 1)
     pos, glob = pos[idx], glob[idx]
-    parts = [source_keypoints(pos, clip.names, FORMAT, glob), source_limb_joints(pos, clip.names),
+    parts = [source_keypoints(pos, clip.names, FORMAT, glob, keypoint_shift(on_joints)), source_limb_joints(pos, clip.names),
              source_feet(pos, clip.names)]
     gv, cam, ground = place_camera(torch.cat(parts, 1), gen, heights=heights)
     markers, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
@@ -113,9 +121,9 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
 
 
 def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS,
-                    heights: tuple[float, float] = CAMERA_HEIGHTS) -> list[Clip]:
+                    heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False) -> list[Clip]:
     """Held-out procedural clips (``seqprior.synthetic``; generator seeded in the validation stream),
-    made at 30 fps and resampled to ``fps``."""
+    made at 30 fps and resampled to ``fps``; ``on_joints`` as in ``bvh_clip``."""
     from .data import VALIDATION_SEED_OFFSET
     from .motion import resample_motion
     from .synthetic import SyntheticConfig, generate
@@ -123,7 +131,9 @@ def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps
     motion = generate(n, SyntheticConfig(frames=int(round(seconds * FPS)), fps=FPS), g)[0]
     motion = motion if fps == FPS else resample_motion(motion, fps)
     pos, glob = motion.fk()
-    markers = marker_positions(pos, glob, load_format(FORMAT), motion.scales[:, :1].expand(-1, pos.shape[1]))
+    shift = keypoint_shift(on_joints)
+    markers = marker_positions(pos, glob, load_format(FORMAT), motion.scales[:, :1].expand(-1, pos.shape[1]),
+                               None if shift is None else shift[list(load_format(FORMAT).slots)])
     out = []
     for i in range(n):
         parts = [markers[i], pos[i][:, LIMB_IDS], pos[i][:, CONTACT_JOINTS]]
@@ -339,8 +349,8 @@ def write_plots(out: Path, summary: list[dict], scaling: list[dict]) -> None:
 # ------------------------------------------------------------------------------------------- main
 
 def build_clips(args, gen: torch.Generator) -> list[Clip]:
-    heights = tuple(args.camera_height)
-    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights) \
+    heights, on_joints = tuple(args.camera_height), args.keypoints == "joints"
+    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights, on_joints) \
         if args.synthetic else []
     files = sorted(Path(args.bvh).glob("*.bvh")) if Path(args.bvh).is_dir() else []
     if not files:
@@ -351,7 +361,7 @@ def build_clips(args, gen: torch.Generator) -> list[Clip]:
     for f in files[:2] if args.quick else files:
         print(f"bench: loading {f.name}", flush=True)
         try:
-            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps, heights))
+            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps, heights, on_joints))
         except (BVHError, ValueError) as e:
             print(f"bench: skipping {f.name}: {e}", file=sys.stderr)
     return clips
@@ -376,6 +386,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="camera height range in metres (default 1 1.6), aimed at the body's centre")
     ap.add_argument("--pitch", choices=("given", "level", "auto"), default="given",
                     help="the methods get the camera's pitch, a level camera, or the pitch estimated from the 2D")
+    ap.add_argument("--keypoints", choices=("markers", "joints"), default="markers",
+                    help="where the 2D keypoints sit on the body: our detector-like markers (hips above and "
+                         "outside the hip joints), or the hips, neck, heels and toes on their joints")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--methods", default="prior,fit", help="which of prior, fit to run")
     ap.add_argument("--steps-list", default="10,50", help="extra prior step counts")

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .bvh import BVHError, read_bvh, retarget
-from .keypoint_formats import FORMATS, NUM_CANONICAL, mirror_canonical
+from .keypoint_formats import FORMATS, NUM_CANONICAL, convention_shifts, mirror_canonical
 from .motion import Motion
 from .observations import CameraBatch, CameraConfig, CorruptionConfig, observe, sample_cameras
 from .rotations import matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
@@ -58,6 +58,11 @@ class DataConfig:
     position_range: float = 3.0               # metres, random ground-plane placement of BVH windows
     source_markers: bool = False              # BVH windows: 2D markers where the source skeleton puts
                                               # them (real proportions), not where ours does
+    marker_convention_prob: float = 0.0       # per window and ``keypoint_formats.CONVENTION_GROUPS`` group
+                                              # (hips, neck, feet), the chance its markers sit a uniform
+                                              # fraction of the way onto the joints (2D sources disagree
+                                              # on where a hip keypoint is)
+    marker_jitter: float = 0.0                # std (m) of a per-window displacement of every marker
     camera: CameraConfig = field(default_factory=CameraConfig)
     corruption: CorruptionConfig = field(default_factory=CorruptionConfig)
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
@@ -262,10 +267,24 @@ def make_batch(motion: Motion, synthetic: Tensor, cfg: DataConfig, generator: to
     """Ground-frame motions (B, T) -> a training ``Batch``: cameras, gravity-view features, 2D
     (markers displaced by ``residual`` (B, T, 25, 3) where given)."""
     motion_gv, cams = sample_cameras(motion, cfg.camera, generator)
+    if cfg.marker_convention_prob > 0 or cfg.marker_jitter > 0:
+        shift = convention_residual(motion.batch, cfg.marker_convention_prob, cfg.marker_jitter, generator)
+        residual = shift if residual is None else residual + shift
     obs = observe(motion_gv, cams, _draw_formats(motion.batch, cfg, generator), cfg.corruption, generator,
                   residual)
     return Batch(motion_gv.features(), motion_gv.scales, obs.kp2d, obs.rays, obs.vis, obs.kp_clean,
                  cams.ground_y, cams, synthetic)
+
+
+def convention_residual(n: int, prob: float, jitter: float, generator: torch.Generator) -> Tensor:
+    """Per-window marker displacements (``marker_positions``' residual) for 2D sources that place keypoints
+    elsewhere than ours: each ``CONVENTION_GROUPS`` group, with probability ``prob``, moved a uniform
+    fraction of the way onto its joints, and every marker by N(0, jitter^2) metres. -> (n, 1, 25, 3)."""
+    shifts = convention_shifts()                                                  # (G, 25, 3)
+    G = shifts.shape[0]
+    t = torch.rand(n, G, generator=generator) * (torch.rand(n, G, generator=generator) < prob)
+    d = torch.einsum("ng,gkc->nkc", t, shifts) + jitter * torch.randn(n, NUM_CANONICAL, 3, generator=generator)
+    return d[:, None]
 
 
 def _synthetic_config(cfg: DataConfig) -> SyntheticConfig:

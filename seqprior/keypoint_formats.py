@@ -78,6 +78,34 @@ def calibrated(fmt: KeypointFormat) -> KeypointFormat:
     return KeypointFormat(fmt.name, fmt.names, fmt.joints, offsets, fmt.slots, fmt.flip)
 
 
+# Keypoints whose place on the body 2D sources disagree on: a detector's hips sit above and outside
+# the hip joints (as our markers do), a converter from mocap puts them on the joints; its neck, heels and
+# toes on the neck, ankle and toe joints. Per group: (canonical slot name, the joint it may sit on).
+CONVENTION_GROUPS = (
+    (("MidHip", "pelvis"), ("RHip", "right_hip"), ("LHip", "left_hip")),
+    (("Neck", "neck"),),
+    (("LBigToe", "left_foot"), ("LSmallToe", "left_foot"), ("LHeel", "left_ankle"),
+     ("RBigToe", "right_foot"), ("RSmallToe", "right_foot"), ("RHeel", "right_ankle")),
+)
+
+
+@lru_cache(maxsize=None)
+def convention_shifts() -> Tensor:
+    """Per ``CONVENTION_GROUPS`` group, the displacement of each canonical marker from where ours sits to
+    the joint it may sit on instead, in the frame of the joint it rides on (rest pose: identity frames, so
+    rest-world axes), zero outside the group. -> (G, 25, 3) metres."""
+    from .skeleton import rest_joints
+    rest = rest_joints().double()
+    eye = torch.eye(3, dtype=rest.dtype).expand(len(JOINT_NAMES), 3, 3)
+    ours = marker_positions(rest, eye, CANONICAL)                                    # (25, 3)
+    out = torch.zeros(len(CONVENTION_GROUPS), NUM_CANONICAL, 3, dtype=rest.dtype)
+    for g, group in enumerate(CONVENTION_GROUPS):
+        for name, joint in group:
+            k = CANONICAL.names.index(name)
+            out[g, k] = rest[JOINT_NAMES.index(joint)] - ours[k]
+    return out.float()
+
+
 def mirror_canonical(x: Tensor) -> Tensor:
     """Per-keypoint vectors in canonical slots seen in a mirror (x -> -x, the gravity-view frame or a
     joint's frame conjugated by diag(-1, 1, 1)): each slot takes its left/right partner's vector with x

@@ -77,11 +77,13 @@ def frames_from_positions(pos: Tensor, names: list[str], joint: str) -> Tensor:
 
 
 def source_keypoints(pos: Tensor, names: list[str], fmt_name: str = "body25",
-                     glob: Tensor | None = None) -> Tensor:
+                     glob: Tensor | None = None, shift: Tensor | None = None) -> Tensor:
     """3D virtual markers of a format from a source skeleton.
 
     pos: (F, Jb, 3) source joint positions (metres, Y up); names: the source joint names;
-    glob: optional (F, Jb, 3, 3) source global rotations (``bvh.bvh_forward_kinematics``).
+    glob: optional (F, Jb, 3, 3) source global rotations (``bvh.bvh_forward_kinematics``);
+    shift: optional (25, 3) per canonical slot, added to the offsets (e.g. the sum of
+    ``keypoint_formats.convention_shifts``: keypoints on the joints).
     Returns (F, K, 3) for the format's K keypoints.
     """
     fmt = load_format(fmt_name)
@@ -93,6 +95,8 @@ def source_keypoints(pos: Tensor, names: list[str], fmt_name: str = "body25",
         slot = fmt.slots[k]
         anchors = ANCHORS.get(CANONICAL.names[slot], (ours,)) if slot >= 0 else (ours,)
         offset = rest_markers[k] - rest[[JOINT_NAMES.index(a) for a in anchors]].mean(0)
+        if shift is not None and slot >= 0:
+            offset = offset + shift[slot].to(offset)
         base = source_joints(pos, names, anchors).mean(1)
         R = frames_from_positions(pos, names, ours) if glob is None else glob[:, _source_index(names, ours)]
         out.append(base + (R.to(pos.dtype) @ offset[:, None])[..., 0])

@@ -10,7 +10,7 @@ infers hidden joints from their context better than the prior's inpainting), the
 through them -> the root of frames without any detection put on the line between their neighbours'
 -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
 here, on every 2nd frame, its changes spread to the frames between) anchored to those poses -> ground
-from foot contacts -> world frame, ground at y = 0 -> where the hips are unseen for long, the root's
+from foot contacts -> world frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's
 depth pulled towards the line between the run's neighbours, fading with the distance from them -> the
 root of long runs of empty frames on the line between their neighbours' again. Without a lifter,
 hidden joints and empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the prior's.
@@ -90,11 +90,14 @@ class ReconstructConfig:
                                      # it too; in the benchmark's short bursts
                                      # mixed: 12 held-out segments WA 74.1 -> 72.6, its own 4 s cases
                                      # 64.2 -> 67.2 held-out and 59.6 -> 61.2 trained-on, so left alone)
-    hips_unseen_pull_s: float = 1.0  # > 0: where the hips' keypoints are all unseen for a run of at least
-                                     # bridge_min_frames, the refined root's depth pulled towards the line
-                                     # between the run's neighbours, exp(-d / this) of the way at d seconds
-                                     # from the nearer one (``pull_depth_where_hips_unseen``; the hips
-                                     # hidden with the legs, 4 s held-out: WA 114.8 -> 101.9 mm)
+    unseen_pull_s: float = 1.0       # > 0: where the hips' keypoints, or the knees' and ankles', are all
+                                     # unseen for a run of at least bridge_min_frames, the refined root's
+                                     # depth pulled towards the line between the run's neighbours,
+                                     # exp(-d / this) of the way at d seconds from the nearer one
+                                     # (``pull_depth_where_unseen``; the hips hidden with the legs, 4 s
+                                     # held-out: WA 114.8 -> 101.9 mm; the legs alone, the benchmark's 4 s
+                                     # draws of seeds 0 / 1 / 2: 79.2 / 93.2 / 85.1 -> 80.5 / 76.1 / 86.3,
+                                     # with hip keypoints on the hip joints 106.4 -> 90.3)
     hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
                                      # joints is kept (without a lifter: that best explains the 2D);
                                      # 2 measured within 1-2 mm of 1, either way, at twice the cost
@@ -251,13 +254,22 @@ def bridge_empty_frames(motion: Motion, seen: Tensor, min_frames: int = 1) -> Mo
 
 
 HIP_KEYPOINTS = tuple(CANONICAL.names.index(n) for n in ("MidHip", "RHip", "LHip"))
+LEG_KEYPOINTS = tuple(CANONICAL.names.index(n) for n in ("RKnee", "LKnee", "RAnkle", "LAnkle"))
 
 
-def pull_depth_where_hips_unseen(motion: Motion, hips_seen: Tensor, min_frames: int, tau: float) -> Motion:
-    """Where the hips' keypoints are all unseen, hips_seen (P, T) False, for a run of at least
-    ``min_frames`` frames, the 2D tells the body's distance only through the upper body's size, and the
-    refinement tends to place it too far (hips and legs hidden for 1.6 s: two held-out walks up to 0.23
-    and 0.12 m too far inside the span, and the whole clip's WA pays).
+def lower_body_seen(vis: Tensor) -> Tensor:
+    """Frames where the 2D shows the body's length: some hip keypoint and some knee or ankle keypoint
+    seen. vis (P, T, 25) -> (P, T) bool."""
+    return (vis[..., list(HIP_KEYPOINTS)] > 0).any(-1) & (vis[..., list(LEG_KEYPOINTS)] > 0).any(-1)
+
+
+def pull_depth_where_unseen(motion: Motion, seen: Tensor, min_frames: int, tau: float) -> Motion:
+    """Where the hips or the legs are unseen, seen (P, T) False (``lower_body_seen``), for a run of at
+    least ``min_frames`` frames, the 2D tells the body's distance only through the upper body's size,
+    and the refinement misplaces it: too far with the hips hidden (hips and legs hidden for 1.6 s: two
+    held-out walks up to 0.23 and 0.12 m too far inside the span, and the whole clip's WA pays), and by
+    where the 2D source puts its hip keypoints with only the legs hidden (on the joints or, like ours,
+    above them: the torso's length in 2D differs by 5 cm).
     The root's depth z (the camera looks along +z from the vertical axis through the origin) is pulled
     towards the log-linear line between the run's neighbouring frames, ``exp(-d / tau)`` of the way at
     d frames from the nearer neighbour (a run at a clip's end has one); x scales with z, the height
@@ -266,12 +278,12 @@ def pull_depth_where_hips_unseen(motion: Motion, hips_seen: Tensor, min_frames: 
     root = motion.root_pos.clone()
     T = motion.frames
     for p in range(motion.batch):
-        idx = torch.nonzero(hips_seen[p]).flatten()
+        idx = torch.nonzero(seen[p]).flatten()
         if not 0 < len(idx) < T:
             continue
         logz = root[p, :, 2].clamp(min=1e-3).log()                               # (T,)
         line = interpolate_frames(logz[None, idx, None], idx, T)[0, :, 0]          # ends held at a clip's ends
-        for a, b in unknown_runs(hips_seen[p]):
+        for a, b in unknown_runs(seen[p]):
             if b - a < min_frames:
                 continue
             t = torch.arange(a, b, dtype=root.dtype)
@@ -321,10 +333,9 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)
     if cfg.refine_iters > 0 or cfg.refine_coarse_iters > 0:
         motion = refine(motion, keypoints, camera, cfg, targets if cfg.lift_weight > 0 else None)
-        if cfg.hips_unseen_pull_s > 0:
-            hips_seen = (vis[..., list(HIP_KEYPOINTS)] > 0).any(-1)
-            motion = pull_depth_where_hips_unseen(motion, hips_seen, cfg.bridge_min_frames,
-                                                  cfg.hips_unseen_pull_s * fps)
+        if cfg.unseen_pull_s > 0:
+            motion = pull_depth_where_unseen(motion, lower_body_seen(vis), cfg.bridge_min_frames,
+                                             cfg.unseen_pull_s * fps)
         # with nothing to fit in empty frames the refinement moves their root off the line again
         # (its smoothness and the corrections spread from the keyframes around them): put it back
         motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)

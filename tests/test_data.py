@@ -270,3 +270,64 @@ def test_calibrated_formats_agree_on_shared_slots():
                 assert cal.offsets[k] == fmt.offsets[k]
             elif fmt.offsets[k] == CANONICAL.offsets[s] and fmt.joints[k] == CANONICAL.joints[s]:
                 assert torch.allclose(torch.tensor(cal.offsets[k]), can[s])
+
+
+def test_convention_shifts_put_the_markers_on_their_joints_in_any_pose():
+    """Each group's full shift moves its markers onto the joints they may sit on, in a random pose
+    (the shift rides in the marker's joint frame), and moves no other marker."""
+    from seqprior.keypoint_formats import CANONICAL, CONVENTION_GROUPS, convention_shifts, marker_positions
+    from seqprior.skeleton import JOINT_NAMES
+    pos, glob = replace(long_clip(T=5), scales=torch.ones(1, 4)).fk()    # our proportions: the shifts' own
+    pos, glob = pos[0].double(), glob[0].double()                        # (5, 22, 3), (5, 22, 3, 3)
+    ours = marker_positions(pos, glob, CANONICAL)
+    shifts = convention_shifts().double()
+    for g, group in enumerate(CONVENTION_GROUPS):
+        moved = marker_positions(pos, glob, CANONICAL, residual=shifts[g])
+        inside = [CANONICAL.names.index(n) for n, _ in group]
+        joints = [JOINT_NAMES.index(j) for _, j in group]
+        assert torch.allclose(moved[:, inside], pos[:, joints], atol=1e-6)
+        assert float((moved[:, inside] - ours[:, inside]).norm(dim=-1).min()) > 0.01
+        outside = [k for k in range(len(CANONICAL.names)) if k not in inside]
+        assert torch.equal(moved[:, outside], ours[:, outside])
+
+
+def test_convention_residual_moves_groups_part_way_and_is_off_by_default():
+    from seqprior.data import convention_residual
+    from seqprior.keypoint_formats import convention_shifts
+    g = torch.Generator().manual_seed(0)
+    r = convention_residual(400, 0.5, 0.0, g)[:, 0]                     # (400, 25, 3)
+    shifts = convention_shifts()
+    # every window's residual is a combination of the group shifts with weights in [0, 1]
+    t = torch.linalg.lstsq(shifts.flatten(1).T, r.flatten(1).T).solution.T        # (400, G)
+    assert torch.allclose(torch.einsum("ng,gkc->nkc", t, shifts), r, atol=1e-6)
+    assert (t > -1e-5).all() and (t < 1 + 1e-5).all()
+    off = (t.abs() < 1e-6).float().mean(0)                             # about half of each group unmoved
+    assert ((off > 0.4) & (off < 0.6)).all()
+    jit = convention_residual(400, 0.0, 0.01, g)
+    assert abs(float(jit.std()) - 0.01) < 0.001
+    cfg = DataConfig(frames=16, batch_size=4)
+    a = TrainingData(cfg, seed=2).batch()
+    b = TrainingData(replace(cfg, marker_convention_prob=1.0), seed=2).batch()
+    assert torch.equal(a.x0, b.x0) and not torch.equal(a.kp_clean, b.kp_clean)
+
+
+def test_benchmark_keypoints_on_joints_sit_on_the_source_joints(bvh_dir):
+    """``bench --keypoints joints``: the hip, heel and toe keypoints on the source's hip, ankle and toe
+    joints (ours sit a few centimetres off them); the others where they were."""
+    from seqprior.bench import keypoint_shift
+    from seqprior.bvh import bvh_forward_kinematics, read_bvh
+    from seqprior.keypoint_formats import CANONICAL
+    from seqprior.mocap_markers import source_keypoints
+    clip = read_bvh(Path(bvh_dir) / "05_01.bvh")
+    pos, glob = bvh_forward_kinematics(clip)
+    pos, glob = pos[::20], glob[::20]
+    ours = source_keypoints(pos, clip.names, "body25", glob)
+    moved = source_keypoints(pos, clip.names, "body25", glob, keypoint_shift(True))
+    on = {"RHip": "RightUpLeg", "LHip": "LeftUpLeg", "RHeel": "RightFoot", "LHeel": "LeftFoot",
+          "RBigToe": "RightToeBase", "LSmallToe": "LeftToeBase"}
+    for name, joint in on.items():
+        k, j = CANONICAL.names.index(name), clip.names.index(joint)
+        assert float((moved[:, k] - pos[:, j]).norm(dim=-1).max()) < 1e-5
+        assert float((ours[:, k] - pos[:, j]).norm(dim=-1).min()) > 0.03
+    same = [CANONICAL.names.index(n) for n in ("Nose", "RShoulder", "LWrist", "RKnee", "LAnkle")]
+    assert torch.equal(moved[:, same], ours[:, same]) and keypoint_shift(False) is None

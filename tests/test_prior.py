@@ -72,7 +72,7 @@ def test_reconstruction_keeps_a_long_empty_run_on_the_line_between_its_neighbour
 def test_depth_where_the_hips_are_unseen_is_pulled_towards_the_line_fading_with_distance():
     import math
 
-    from seqprior.reconstruct import pull_depth_where_hips_unseen
+    from seqprior.reconstruct import pull_depth_where_unseen
     m = generate(1, SyntheticConfig(frames=40), torch.Generator().manual_seed(4))[0]
     root = m.root_pos.double().clone()
     root[..., 2] = 5.0
@@ -83,7 +83,7 @@ def test_depth_where_the_hips_are_unseen_is_pulled_towards_the_line_fading_with_
     seen[0, 10:30] = False
     seen[0, 35:] = False
     seen[0, 2:6] = False                                   # a short run: left alone
-    out = pull_depth_where_hips_unseen(m, seen, min_frames=5, tau=4.0).root_pos
+    out = pull_depth_where_unseen(m, seen, min_frames=5, tau=4.0).root_pos
     t = torch.arange(10, 30, dtype=torch.float64)
     w = torch.maximum(torch.exp(-(t - 9) / 4.0), torch.exp(-(30 - t) / 4.0))
     line = math.log(5.0)                                   # both neighbours at 5 m
@@ -94,6 +94,19 @@ def test_depth_where_the_hips_are_unseen_is_pulled_towards_the_line_fading_with_
     assert torch.allclose(out[0, 35:, 2].log() - line, (1 - w_end) * (math.log(7.0) - line), atol=1e-9)
     assert torch.equal(out[0, seen[0]], root[0, seen[0]])
     assert torch.equal(out[0, 2:6], root[0, 2:6])
+
+
+def test_the_lower_body_counts_as_seen_with_a_hip_and_a_leg_keypoint():
+    from seqprior.keypoint_formats import CANONICAL
+    from seqprior.reconstruct import lower_body_seen
+    vis = torch.ones(1, 5, 25)
+    k = CANONICAL.names.index
+    vis[0, 1, [k("MidHip"), k("RHip"), k("LHip")]] = 0                  # hips hidden
+    vis[0, 2, [k("RKnee"), k("LKnee"), k("RAnkle"), k("LAnkle")]] = 0   # knees and ankles hidden
+    vis[0, 3, [k("RKnee"), k("LKnee"), k("RAnkle")]] = 0                # one ankle left
+    vis[0, 4, [k("LHip"), k("MidHip")]] = 0                             # one hip left
+    vis[0, :, [k("LHeel"), k("LBigToe")]] = 0                           # feet do not count
+    assert lower_body_seen(vis).tolist() == [[True, False, False, True, True]]
 
 
 def test_empty_frames_get_the_root_between_their_neighbours():

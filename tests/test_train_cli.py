@@ -54,16 +54,18 @@ def test_shipped_training_configs_load():
 @pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no shipped checkpoint")
 def test_shipped_prior_was_trained_with_the_config_the_readme_names():
     """The shipped prior's last stage (README, Shipped checkpoint) is `prior_short_clips.json`: the
-    checkpoint records the model, diffusion, training and data configs it was trained with."""
+    checkpoint records the model, diffusion, training and data configs it was trained with (fields
+    added to the configs since then read as their defaults, which keep the behaviour it was trained with)."""
     import dataclasses
     from seqprior.checkpoint import load_checkpoint
-    from seqprior.config import load_config
+    from seqprior.config import from_dict, load_config
     recorded = load_checkpoint(DEFAULT_CHECKPOINT)["config"]
     run = load_config(DEFAULT_CHECKPOINT.parent.parent / "train" / "configs" / "prior_short_clips.json")
     as_json = lambda x: json.loads(json.dumps(x))  # noqa: E731  (tuples and lists alike)
     for section in ("model", "diffusion", "train", "data"):
         given = dataclasses.asdict(getattr(run, section))
+        read = dataclasses.asdict(from_dict(type(getattr(run, section)), recorded[section]))
         if section == "data":                                         # filled from --bvh, not the file
-            del given["bvh_dir"], recorded[section]["bvh_dir"]
-        assert as_json(given) == as_json(recorded[section]), section
+            del given["bvh_dir"], read["bvh_dir"]
+        assert as_json(given) == as_json(read), section
     assert recorded["data"]["short_clip_speed"] == 0.5
