@@ -113,8 +113,8 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
     t = (torch.arange(keep) + (n - keep) // 2) / fps
     idx = (t * clip.fps).round().long().clamp(max=clip.frames - 1)
     pos, glob = pos[idx], glob[idx]
-    parts = [source_keypoints(pos, clip.names, FORMAT, glob, keypoint_shift(on_joints)), source_limb_joints(pos, clip.names),
-             source_feet(pos, clip.names)]
+    parts = [source_keypoints(pos, clip.names, FORMAT, glob, keypoint_shift(on_joints)),
+             source_limb_joints(pos, clip.names), source_feet(pos, clip.names)]
     gv, cam, ground = place_camera(torch.cat(parts, 1), gen, heights=heights)
     markers, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
     return Clip(path.stem, markers, limbs, feet, cam, ground, fps)
