@@ -23,7 +23,7 @@ from torch import Tensor
 
 from .bvh import bvh_forward_kinematics, read_bvh
 from .camera import Camera
-from .keypoint_formats import CANONICAL, marker_positions
+from .keypoint_formats import CANONICAL, rest_markers
 from .keypoints import Keypoints, write_openpose_folder
 from .rotations import axis_rotation
 from .skeleton import JOINT_NAMES, rest_joints
@@ -70,12 +70,10 @@ def marker_table() -> tuple[list[tuple[str, ...]], list[str], Tensor]:
     """Per BODY_25 keypoint: anchor joints (ours; the marker is their mean plus an offset), the joint whose
     rotation carries the offset, and the offset (25, 3), all from our rest pose and the body25 table."""
     rest = rest_joints()
-    eye = torch.eye(3).expand(len(JOINT_NAMES), 3, 3)
-    rest_markers = marker_positions(rest, eye, CANONICAL)
     anchors = [ANCHORS.get(n, (JOINT_NAMES[j],)) for n, j in zip(CANONICAL.names, CANONICAL.joints)]
     frames = [JOINT_NAMES[j] for j in CANONICAL.joints]
     idx = lambda names: [JOINT_NAMES.index(n) for n in names]  # noqa: E731
-    offsets = torch.stack([m - rest[idx(a)].mean(0) for m, a in zip(rest_markers, anchors)])
+    offsets = torch.stack([m - rest[idx(a)].mean(0) for m, a in zip(rest_markers(CANONICAL), anchors)])
     return anchors, frames, offsets.to(torch.float64)
 
 

@@ -27,13 +27,14 @@ from torch import Tensor
 
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
-from .keypoint_formats import CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, to_canonical
+from .keypoint_formats import (CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, rest_markers,
+                               to_canonical)
 from .keypoints import resample_keypoints
 from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, motion_at, motion_from_keyframes,
                      resample_motion, resample_time, same_rate, smooth_motion, source_positions)
 from .progress import tick
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
-from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, rest_joints, scaled_offsets
+from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, scaled_offsets
 from .unseen_spans import grow_in_time
 
 SCALE_RANGE = (0.6, 1.3)   # free bone scales (torso, arms, legs); CMU torsos retarget to ~0.7
@@ -213,7 +214,7 @@ def initial_root(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> tuple[Tensor, 
     """Root positions from the 2D body size and the torso centre. kp (B, T, K, 3) ->
     root (B, T, 3) gravity-view, valid (B, T) frames that had torso keypoints."""
     can = to_canonical(kp, fmt)                                               # (B, T, 25, 3)
-    rest = marker_positions(rest_joints(), torch.eye(3).expand(NUM_JOINTS, 3, 3), CANONICAL).to(kp)
+    rest = rest_markers(CANONICAL).to(kp)
     a, b = [list(s) for s in zip(*DEPTH_SEGMENTS)]
     l2 = (can[..., a, :2] - can[..., b, :2]).norm(dim=-1)                     # (B, T, S)
     ok = (can[..., a, 2] > 0) & (can[..., b, 2] > 0)

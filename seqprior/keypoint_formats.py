@@ -18,7 +18,7 @@ from functools import lru_cache
 import torch
 from torch import Tensor
 
-from .skeleton import ASSETS, JOINT_NAMES, NamedOffsets
+from .skeleton import ASSETS, JOINT_NAMES, NamedOffsets, rest_joints
 
 FORMATS = ("body25", "coco18", "coco17", "mediapipe33")
 
@@ -94,10 +94,8 @@ def convention_shifts() -> Tensor:
     """Per ``CONVENTION_GROUPS`` group, the displacement of each canonical marker from where ours sits to
     the joint it may sit on instead, in the frame of the joint it rides on (rest pose: identity frames, so
     rest-world axes), zero outside the group. -> (G, 25, 3) metres."""
-    from .skeleton import rest_joints
     rest = rest_joints().double()
-    eye = torch.eye(3, dtype=rest.dtype).expand(len(JOINT_NAMES), 3, 3)
-    ours = marker_positions(rest, eye, CANONICAL)                                    # (25, 3)
+    ours = rest_markers(CANONICAL, rest.dtype)                                       # (25, 3)
     out = torch.zeros(len(CONVENTION_GROUPS), NUM_CANONICAL, 3, dtype=rest.dtype)
     for g, group in enumerate(CONVENTION_GROUPS):
         for name, joint in group:
@@ -129,6 +127,12 @@ def marker_positions(joint_pos: Tensor, glob_rot: Tensor, fmt: KeypointFormat,
     if residual is not None:
         off = off + residual.to(off)                                           # (..., K, 3)
     return joint_pos[..., idx, :] + (glob_rot[..., idx, :, :] @ off[..., None])[..., 0]
+
+
+def rest_markers(fmt: KeypointFormat, dtype: torch.dtype = torch.float32) -> Tensor:
+    """The format's markers on our skeleton in its rest pose (identity global rotations). -> (K, 3)."""
+    eye = torch.eye(3, dtype=dtype).expand(len(JOINT_NAMES), 3, 3)
+    return marker_positions(rest_joints().to(dtype), eye, fmt)
 
 
 def to_canonical(kp: Tensor, fmt: KeypointFormat) -> Tensor:

@@ -18,8 +18,8 @@ import torch
 from torch import Tensor
 
 from .examples import ANCHORS, CMU_JOINTS, LIMB_JOINTS
-from .keypoint_formats import CANONICAL, load_format, marker_positions
-from .skeleton import JOINT_NAMES, NUM_JOINTS, rest_joints
+from .keypoint_formats import CANONICAL, load_format, marker_positions, rest_markers
+from .skeleton import JOINT_NAMES, rest_joints
 
 FEET = ("left_ankle", "left_foot", "right_ankle", "right_foot")   # the contact joints, in contact order
 # our joint -> the two directions (from, to joints) that define its frame when only positions are known
@@ -88,13 +88,13 @@ def source_keypoints(pos: Tensor, names: list[str], fmt_name: str = "body25",
     """
     fmt = load_format(fmt_name)
     rest = rest_joints().to(pos.dtype)
-    rest_markers = marker_positions(rest, torch.eye(3, dtype=pos.dtype).expand(NUM_JOINTS, 3, 3), fmt)
+    markers = rest_markers(fmt, pos.dtype)
     out = []
     for k, j in enumerate(fmt.joints):
         ours = JOINT_NAMES[j]
         slot = fmt.slots[k]
         anchors = ANCHORS.get(CANONICAL.names[slot], (ours,)) if slot >= 0 else (ours,)
-        offset = rest_markers[k] - rest[[JOINT_NAMES.index(a) for a in anchors]].mean(0)
+        offset = markers[k] - rest[[JOINT_NAMES.index(a) for a in anchors]].mean(0)
         if shift is not None and slot >= 0:
             offset = offset + shift[slot].to(offset)
         base = source_joints(pos, names, anchors).mean(1)
