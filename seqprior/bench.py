@@ -131,9 +131,9 @@ def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps
     motion = generate(n, SyntheticConfig(frames=int(round(seconds * FPS)), fps=FPS), g)[0]
     motion = motion if fps == FPS else resample_motion(motion, fps)
     pos, glob = motion.fk()
-    shift = keypoint_shift(on_joints)
-    markers = marker_positions(pos, glob, load_format(FORMAT), motion.scales[:, :1].expand(-1, pos.shape[1]),
-                               None if shift is None else shift[list(load_format(FORMAT).slots)])
+    fmt, shift = load_format(FORMAT), keypoint_shift(on_joints)
+    markers = marker_positions(pos, glob, fmt, motion.scales[:, :1].expand(-1, pos.shape[1]),
+                               None if shift is None else shift[list(fmt.slots)])
     out = []
     for i in range(n):
         parts = [markers[i], pos[i][:, LIMB_IDS], pos[i][:, CONTACT_JOINTS]]
