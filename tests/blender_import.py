@@ -1,0 +1,69 @@
+"""Import a USD file with Blender's own importer and dump what a Blender user would get, as JSON.
+
+Run by ``tests/test_blender.py`` under a Python that has ``bpy`` (PyPI, about 1 GB, so not a CI
+dependency) and nothing of seqprior (Blender bundles its own OpenUSD; usd-core's in the same process
+could clash). usage: python blender_import.py FILE.usd POINTS.json OUT.json
+POINTS.json: {"points": [[x, y, z], ...] in the file's Y-up world, "width": W, "height": H}, projected
+through the imported camera. OUT.json, in the file's Y-up world (Blender's Z-up undone):
+{"fps", "frame_range", "armatures": {name: {"parent", "bones": [...], "heads": [frame][bone][xyz]}},
+ "meshes": [{"name", "armature", "groups"}], "camera_uv": [[u, v], ...] pixels}.
+"""
+import json
+import sys
+
+import bpy
+import numpy as np
+from bpy_extras.object_utils import world_to_camera_view
+from mathutils import Vector
+
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])   # (x, y, z)_blender -> (x, z, -y)
+
+
+def to_y_up(points) -> list:
+    return (np.asarray(points, dtype=np.float64) @ Z_UP_TO_Y_UP.T).tolist()
+
+
+def armature_heads(scene, arm) -> list:
+    """Every frame's bone heads in world coordinates, (T, bones, 3) Y up."""
+    out = []
+    for t in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(t)
+        out.append(to_y_up([list(arm.matrix_world @ b.head) for b in arm.pose.bones]))
+    return out
+
+
+def camera_uv(scene, points, width: int, height: int) -> list:
+    """Pixels (u right, v down) of Y-up world points through the scene's camera at this resolution."""
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    uv = []
+    for p in np.asarray(points, dtype=np.float64) @ Z_UP_TO_Y_UP:                 # Y up -> Z up
+        ndc = world_to_camera_view(scene, scene.camera, Vector(p.tolist()))
+        uv.append([ndc.x * width, (1.0 - ndc.y) * height])
+    return uv
+
+
+def main(usd_path: str, points_path: str, out_path: str) -> None:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.usd_import(filepath=usd_path)
+    scene = bpy.context.scene
+    objs = list(scene.objects)
+    arms = [o for o in objs if o.type == "ARMATURE"]
+    cams = [o for o in objs if o.type == "CAMERA"]
+    meshes = [{"name": o.name, "groups": [g.name for g in o.vertex_groups],
+               "armature": next((m.object.name for m in o.modifiers if m.type == "ARMATURE" and m.object), None)}
+              for o in objs if o.type == "MESH"]
+    req = json.load(open(points_path))
+    if cams:
+        scene.camera = cams[0]
+    res = {"fps": scene.render.fps / scene.render.fps_base, "frame_range": [scene.frame_start, scene.frame_end],
+           "armatures": {a.name: {"parent": a.parent.name if a.parent else None, "bones": [b.name for b in a.data.bones],
+                                   "heads": armature_heads(scene, a)}
+                         for a in arms},
+           "meshes": meshes,
+           "camera_uv": camera_uv(scene, req["points"], req["width"], req["height"]) if cams else None}
+    json.dump(res, open(out_path, "w"))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:4])

@@ -1,0 +1,78 @@
+"""The USD through Blender's own importer, the contract's real client: each person an armature of 22
+bones with their heads on our joints at every frame, a mesh skinned to it, the camera projecting
+like ours. Needs a Python with ``bpy`` (PyPI, about 1 GB: not a CI dependency): the current one, or
+the one ``SEQPRIOR_BLENDER_PYTHON`` names; skipped otherwise."""
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from seqprior import Camera, Motion
+from seqprior import usd_export as ue
+from seqprior.rotations import axis_angle_to_matrix
+from seqprior.skeleton import JOINT_NAMES
+
+BLENDER_PYTHON = os.environ.get("SEQPRIOR_BLENDER_PYTHON") or (
+    sys.executable if importlib.util.find_spec("bpy") else None)
+pytestmark = pytest.mark.skipif(BLENDER_PYTHON is None,
+                                reason="needs bpy: set SEQPRIOR_BLENDER_PYTHON to a Python that has it")
+P, T = 2, 8
+
+
+@pytest.fixture(scope="module")
+def imported(tmp_path_factory):
+    """Two people in random poses and proportions, a pitched and rolled off-centre camera, written to
+    .usda and read back by Blender: (motion, camera, points, Blender's dump)."""
+    g = torch.Generator().manual_seed(0)
+    rot = axis_angle_to_matrix(0.6 * torch.randn(P, T, 22, 3, generator=g))
+    root = torch.tensor([0.0, 1.0, 4.0]) + 0.3 * torch.randn(P, T, 3, generator=g)
+    motion = Motion(root, rot, torch.zeros(P, T, 4), 0.8 + 0.4 * torch.rand(P, 4, generator=g), fps=25.0)
+    camera = Camera(640, 480, focal=500.0, cx=300.0, cy=250.0, pitch=0.2, roll=0.1)
+    d = tmp_path_factory.mktemp("blender")
+    ue.write_usd(d / "out.usda", motion, camera)
+    points = [[0.4, 1.2, 3.0], [-1.0, 0.8, 5.0], [0.2, 0.3, 2.0]]
+    (d / "points.json").write_text(json.dumps({"points": points, "width": camera.width, "height": camera.height}))
+    helper = Path(__file__).with_name("blender_import.py")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}       # nothing of ours in Blender's process
+    subprocess.run([BLENDER_PYTHON, str(helper), str(d / "out.usda"), str(d / "points.json"), str(d / "got.json")],
+                   check=True, capture_output=True, env=env, timeout=300)
+    return motion, camera, points, json.loads((d / "got.json").read_text())
+
+
+def test_each_person_imports_as_an_armature_of_our_22_joints(imported):
+    _, _, _, got = imported
+    arms = got["armatures"]
+    assert sorted(a["parent"] for a in arms.values()) == [f"Person_{p}" for p in range(P)]
+    for a in arms.values():
+        assert sorted(a["bones"]) == sorted(JOINT_NAMES)
+    assert got["frame_range"] == [0, T - 1]
+
+
+def test_bone_heads_sit_on_our_joints_at_every_frame(imported):
+    motion, _, _, got = imported
+    joints = motion.fk()[0].double().numpy()                                  # (P, T, 22, 3) Y up
+    for a in got["armatures"].values():
+        p = int(a["parent"].split("_")[-1])
+        order = [JOINT_NAMES.index(n) for n in a["bones"]]
+        np.testing.assert_allclose(np.array(a["heads"]), joints[p][:, order], atol=1e-4)
+
+
+def test_each_mesh_is_skinned_to_its_armature(imported):
+    _, _, _, got = imported
+    arms = got["armatures"]
+    assert len(got["meshes"]) == P
+    assert sorted(m["armature"] for m in got["meshes"]) == sorted(arms)
+    for m in got["meshes"]:
+        assert m["groups"] and set(m["groups"]) <= set(arms[m["armature"]]["bones"])
+
+
+def test_the_camera_projects_like_ours(imported):
+    _, camera, points, got = imported
+    uv, _ = camera.project(torch.tensor(points, dtype=torch.float64))
+    np.testing.assert_allclose(np.array(got["camera_uv"]), uv.numpy(), atol=0.05)
