@@ -25,22 +25,23 @@ pytestmark = pytest.mark.skipif(BLENDER_PYTHON is None,
 P, T = 2, 8
 
 
-@pytest.fixture(scope="module")
-def imported(tmp_path_factory):
+@pytest.fixture(scope="module", params=[".usda", ".usdc"])
+def imported(request, tmp_path_factory):
     """Two people in random poses and proportions, a pitched and rolled off-centre camera, written to
-    .usda and read back by Blender: (motion, camera, points, Blender's dump)."""
+    text or binary USD and read back by Blender: (motion, camera, points, Blender's dump)."""
     g = torch.Generator().manual_seed(0)
     rot = axis_angle_to_matrix(0.6 * torch.randn(P, T, 22, 3, generator=g))
     root = torch.tensor([0.0, 1.0, 4.0]) + 0.3 * torch.randn(P, T, 3, generator=g)
     motion = Motion(root, rot, torch.zeros(P, T, 4), 0.8 + 0.4 * torch.rand(P, 4, generator=g), fps=25.0)
     camera = Camera(640, 480, focal=500.0, cx=300.0, cy=250.0, pitch=0.2, roll=0.1)
     d = tmp_path_factory.mktemp("blender")
-    ue.write_usd(d / "out.usda", motion, camera)
+    out = d / f"out{request.param}"
+    ue.write_usd(out, motion, camera)
     points = [[0.4, 1.2, 3.0], [-1.0, 0.8, 5.0], [0.2, 0.3, 2.0]]
     (d / "points.json").write_text(json.dumps({"points": points, "width": camera.width, "height": camera.height}))
     helper = Path(__file__).with_name("blender_import.py")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}       # nothing of ours in Blender's process
-    subprocess.run([BLENDER_PYTHON, str(helper), str(d / "out.usda"), str(d / "points.json"), str(d / "got.json")],
+    subprocess.run([BLENDER_PYTHON, str(helper), str(out), str(d / "points.json"), str(d / "got.json")],
                    check=True, capture_output=True, env=env, timeout=300)
     return motion, camera, points, json.loads((d / "got.json").read_text())
 
