@@ -26,6 +26,8 @@ from .skeleton import PARENTS, SKELETON, rest_joints, scaled_offsets
 USD_EXTENSIONS = (".usda", ".usdc", ".usd")
 BONE_WIDTH = 0.06           # metres: box cross-section of the body mesh
 SENSOR_WIDTH_MM = 36.0      # full-frame horizontal aperture; focal length in mm follows from it
+LENS_UNIT_MM = 100.0        # USD's lens and filmback values are in tenths of a scene unit: 100 mm on
+                            # this metre stage (a 28 mm lens is authored 0.28; 28 read as 2.8 m)
 
 
 class USDExportError(ValueError):
@@ -166,15 +168,16 @@ def _define_body(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, rest: np.n
 
 def _define_camera(stage: Usd.Stage, path: str, camera: Camera, position: np.ndarray) -> None:
     """Pinhole camera at ``position`` (the motion's world frame). USD cameras look along -Z with +Y up, OpenCV ones along +Z with +Y
-    down: flip y and z. Lens in mm from a 36 mm sensor width (only the ratios matter)."""
+    down: flip y and z. The lens as on a 36 mm wide sensor (only the ratios matter for the projection),
+    in USD's lens units (``LENS_UNIT_MM``), so that viewers show the focal length in mm."""
     cam = UsdGeom.Camera.Define(stage, path)
-    mm_per_px = SENSOR_WIDTH_MM / camera.width
-    cam.CreateFocalLengthAttr(camera.focal * mm_per_px)
-    cam.CreateHorizontalApertureAttr(camera.width * mm_per_px)
-    cam.CreateVerticalApertureAttr(camera.height * mm_per_px)
+    unit_per_px = SENSOR_WIDTH_MM / LENS_UNIT_MM / camera.width
+    cam.CreateFocalLengthAttr(camera.focal * unit_per_px)
+    cam.CreateHorizontalApertureAttr(camera.width * unit_per_px)
+    cam.CreateVerticalApertureAttr(camera.height * unit_per_px)
     # the offsets place the film window's centre relative to the optical axis (USD y up, pixel v down)
-    cam.CreateHorizontalApertureOffsetAttr((camera.width / 2 - camera.cx) * mm_per_px)
-    cam.CreateVerticalApertureOffsetAttr((camera.cy - camera.height / 2) * mm_per_px)
+    cam.CreateHorizontalApertureOffsetAttr((camera.width / 2 - camera.cx) * unit_per_px)
+    cam.CreateVerticalApertureOffsetAttr((camera.cy - camera.height / 2) * unit_per_px)
     cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000.0))
     R = camera.R_c2w(torch.float64).numpy() @ np.diag([1.0, -1.0, -1.0])
     cam.AddTransformOp().Set(Gf.Matrix4d(usd_matrix(R, position).tolist()))

@@ -6,7 +6,8 @@ could clash). usage: python blender_import.py FILE.usd POINTS.json OUT.json
 POINTS.json: {"points": [[x, y, z], ...] in the file's Y-up world, "width": W, "height": H}, projected
 through the imported camera. OUT.json, in the file's Y-up world (Blender's Z-up undone):
 {"fps", "frame_range", "armatures": {name: {"parent", "bones": [...], "heads": [frame][bone][xyz]}},
- "meshes": [{"name", "armature", "groups"}], "camera_uv": [[u, v], ...] pixels}.
+ "meshes": [{"name", "armature", "groups"}], "camera_uv": [[u, v], ...] pixels,
+ "camera_mm": [focal length, sensor width] as Blender shows them}.
 """
 import json
 import sys
@@ -61,7 +62,8 @@ def main(usd_path: str, points_path: str, out_path: str) -> None:
                                    "heads": armature_heads(scene, a)}
                          for a in arms},
            "meshes": meshes,
-           "camera_uv": camera_uv(scene, req["points"], req["width"], req["height"]) if cams else None}
+           "camera_uv": camera_uv(scene, req["points"], req["width"], req["height"]) if cams else None,
+           "camera_mm": [cams[0].data.lens, cams[0].data.sensor_width] if cams else None}
     json.dump(res, open(out_path, "w"))
 
 

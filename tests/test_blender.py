@@ -77,3 +77,10 @@ def test_the_camera_projects_like_ours(imported):
     _, camera, points, got = imported
     uv, _ = camera.project(torch.tensor(points, dtype=torch.float64))
     np.testing.assert_allclose(np.array(got["camera_uv"]), uv.numpy(), atol=0.05)
+
+
+def test_the_camera_lens_reads_in_millimetres(imported):
+    _, camera, _, got = imported
+    lens, sensor = got["camera_mm"]
+    assert sensor == pytest.approx(36.0, rel=1e-5)
+    assert lens == pytest.approx(36.0 * camera.focal / camera.width, rel=1e-5)

@@ -132,6 +132,16 @@ def test_camera_projects_like_ours(stage, camera):
         assert abs((1 - ndc[1]) / 2 * camera.height - v) < 1e-3
 
 
+def test_camera_lens_is_in_usd_lens_units(stage, camera):
+    """USD's focal length and apertures are in tenths of a scene unit (mm on a centimetre stage): on
+    our metre stage a 36 mm sensor is authored 0.36, else viewers show a lens of metres."""
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/World/Camera"))
+    mm = UsdGeom.GetStageMetersPerUnit(stage) * 1000 / 10                      # one lens unit in mm
+    assert cam.GetHorizontalApertureAttr().Get() * mm == pytest.approx(36.0)
+    assert cam.GetFocalLengthAttr().Get() * mm == pytest.approx(36.0 * camera.focal / camera.width)
+    assert cam.GetVerticalApertureAttr().Get() * mm == pytest.approx(36.0 * camera.height / camera.width)
+
+
 def test_usd_validation_reports_no_errors(stage):
     UsdValidation = pytest.importorskip("pxr.UsdValidation")
     registry = UsdValidation.ValidationRegistry()
