@@ -6,7 +6,7 @@ could clash). usage: python blender_import.py FILE.usd POINTS.json OUT.json
 POINTS.json: {"points": [[x, y, z], ...] in the file's Y-up world, "width": W, "height": H}, projected
 through the imported camera. OUT.json, in the file's Y-up world (Blender's Z-up undone):
 {"fps", "frame_range", "armatures": {name: {"parent", "bones": [...], "heads": [frame][bone][xyz]}},
- "meshes": [{"name", "armature", "groups"}], "camera_uv": [[u, v], ...] pixels,
+ "meshes": [{"name", "armature", "groups", "points": [frame][vertex][xyz] deformed}], "camera_uv": [[u, v], ...] pixels,
  "camera_mm": [focal length, sensor width] as Blender shows them}.
 """
 import json
@@ -33,6 +33,18 @@ def armature_heads(scene, arm) -> list:
     return out
 
 
+def mesh_points(scene, obj) -> list:
+    """Every frame's vertices of the mesh as Blender deforms it (modifiers applied), (T, V, 3) Y up."""
+    out = []
+    for t in range(scene.frame_start, scene.frame_end + 1):
+        scene.frame_set(t)
+        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        me = ev.to_mesh()
+        out.append(to_y_up([list(ev.matrix_world @ v.co) for v in me.vertices]))
+        ev.to_mesh_clear()
+    return out
+
+
 def camera_uv(scene, points, width: int, height: int) -> list:
     """Pixels (u right, v down) of Y-up world points through the scene's camera at this resolution."""
     scene.render.resolution_x, scene.render.resolution_y = width, height
@@ -52,7 +64,8 @@ def main(usd_path: str, points_path: str, out_path: str) -> None:
     arms = [o for o in objs if o.type == "ARMATURE"]
     cams = [o for o in objs if o.type == "CAMERA"]
     meshes = [{"name": o.name, "groups": [g.name for g in o.vertex_groups],
-               "armature": next((m.object.name for m in o.modifiers if m.type == "ARMATURE" and m.object), None)}
+               "armature": next((m.object.name for m in o.modifiers if m.type == "ARMATURE" and m.object), None),
+               "points": mesh_points(scene, o)}
               for o in objs if o.type == "MESH"]
     req = json.load(open(points_path))
     if cams:

@@ -16,7 +16,7 @@ import torch
 from seqprior import Camera, Motion
 from seqprior import usd_export as ue
 from seqprior.rotations import axis_angle_to_matrix
-from seqprior.skeleton import JOINT_NAMES
+from seqprior.skeleton import JOINT_NAMES, PARENTS
 
 BLENDER_PYTHON = os.environ.get("SEQPRIOR_BLENDER_PYTHON") or (
     sys.executable if importlib.util.find_spec("bpy") else None)
@@ -71,6 +71,18 @@ def test_each_mesh_is_skinned_to_its_armature(imported):
     assert sorted(m["armature"] for m in got["meshes"]) == sorted(arms)
     for m in got["meshes"]:
         assert m["groups"] and set(m["groups"]) <= set(arms[m["armature"]]["bones"])
+
+
+def test_each_mesh_follows_its_skeleton_as_blender_deforms_it(imported):
+    """Each bone box's start face on its parent joint at every frame, as in ``test_usd``'s UsdSkel check."""
+    motion, _, _, got = imported
+    joints = motion.fk()[0].double().numpy()
+    parents = [p for p in PARENTS if p >= 0]
+    for m in got["meshes"]:
+        p = int(got["armatures"][m["armature"]]["parent"].split("_")[-1])
+        pts = np.array(m["points"])                                               # (T, V, 3)
+        starts = pts.reshape(T, -1, 8, 3)[:, :21, :4].mean(2)                     # bone boxes 0..20, parent end
+        np.testing.assert_allclose(starts, joints[p][:, parents], atol=1e-4)
 
 
 def test_the_camera_projects_like_ours(imported):
