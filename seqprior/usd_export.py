@@ -7,6 +7,11 @@ rigidly skinned to the skeleton. Optional ``/World/Camera``. Stage: metres, Y up
 Convention: our matrices act on column vectors (``v' = R @ v``); USD composes row vectors
 (``v' = v * M``), so a USD matrix is the transpose of ours, with the translation in the last row.
 ``usd_matrix`` is the one place this conversion happens.
+
+Joint frames: our joints' frames are the world's in the rest pose; a USD joint's frame is turned by
+``bone_frames`` so that its y axis runs along its bone to its child, the way a DCC (Blender) draws a
+bone, else every bone points up. Rotations and translations are authored in those frames; the joints'
+world positions and the skinned mesh are the same either way.
 """
 from __future__ import annotations
 
@@ -71,7 +76,7 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
     world = UsdGeom.Xform.Define(stage, "/World")
     stage.SetDefaultPrim(world.GetPrim())
     m = motion.detach()
-    quat = matrix_to_quaternion(m.rot.double()).cpu().numpy()                  # (B, T, J, 4) wxyz
+    rot = m.rot.double().cpu().numpy()                                         # (B, T, J, 3, 3)
     offsets = scaled_offsets(m.scales.double()).cpu().numpy()                  # (B, J, 3)
     root = m.root_pos.double().cpu().numpy()                                   # (B, T, 3)
     rest = rest_joints(m.scales.double()).cpu().numpy()                        # (B, J, 3) world rest joints
@@ -80,8 +85,10 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
     for b, name in enumerate(names):
         root_path = f"/World/{name}"
         UsdSkel.Root.Define(stage, root_path)
-        skel = _define_skeleton(stage, f"{root_path}/Skeleton", rest[b], offsets[b])
-        _define_animation(stage, skel, f"{root_path}/Animation", root[b], quat[b], offsets[b])
+        frames = bone_frames(offsets[b])                                        # (J, 3, 3)
+        skel = _define_skeleton(stage, f"{root_path}/Skeleton", rest[b], offsets[b], frames)
+        _define_animation(stage, skel, f"{root_path}/Animation", root[b], local_in_frames(rot[b], frames),
+                          offsets[b], frames)
         head_len = SKELETON.head_top * float(m.scales[b, 0] * m.scales[b, group])
         _define_body(stage, skel, f"{root_path}/Body", rest[b], (head, head_len), b)
     if camera is not None:
@@ -90,23 +97,66 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
     return stage
 
 
-def _define_skeleton(stage: Usd.Stage, path: str, rest: np.ndarray, offsets: np.ndarray) -> UsdSkel.Skeleton:
-    """Skeleton in the T-pose of this person's bone lengths. rest: (J, 3) world rest joints, offsets (J, 3)."""
-    eye = np.broadcast_to(np.eye(3), (len(offsets), 3, 3))
+def bone_frames(offsets: np.ndarray, parents=PARENTS) -> np.ndarray:
+    """Rest orientations (J, 3, 3) (column vectors, joint -> world) of the USD joint frames from the rest
+    offsets (J, 3): y along the bone to the joint's child (of several, the one highest above it: the
+    spine's), x kept as near the world's x as that allows (z for a bone along x); a joint without a
+    child takes its parent's frame, so its bone continues the parent's."""
+    J = len(offsets)
+    children = [[c for c in range(J) if parents[c] == j] for j in range(J)]
+    frames = np.zeros((J, 3, 3))
+    for j in range(J):                                                         # parents come first
+        if not children[j]:
+            frames[j] = frames[parents[j]]
+            continue
+        y = offsets[max(children[j], key=lambda c: offsets[c][1])]
+        y = y / np.linalg.norm(y)
+        if abs(y[0]) < 0.9:
+            z = np.cross([1.0, 0.0, 0.0], y)
+            z /= np.linalg.norm(z)
+            x = np.cross(y, z)
+        else:
+            x = np.cross(y, [0.0, 0.0, 1.0])
+            x /= np.linalg.norm(x)
+            z = np.cross(x, y)
+        frames[j] = np.stack([x, y, z], -1)
+    return frames
+
+
+def local_in_frames(rot: np.ndarray, frames: np.ndarray, parents=PARENTS) -> np.ndarray:
+    """Our local rotations (..., J, 3, 3) as rotations between the USD joint frames ``frames`` (J, 3, 3):
+    ``F_parent^T R F_joint`` (the root's parent frame is the world's), so the joint's world frame is
+    our world rotation times its rest frame."""
+    return _parent_frames_t(frames, parents) @ rot @ frames
+
+
+def _parent_frames_t(frames: np.ndarray, parents=PARENTS) -> np.ndarray:
+    """(J, 3, 3) transposed frame of each joint's parent (the world's for the root)."""
+    return np.stack([frames[p].T if p >= 0 else np.eye(3) for p in parents])
+
+
+def _define_skeleton(stage: Usd.Stage, path: str, rest: np.ndarray, offsets: np.ndarray,
+                     frames: np.ndarray) -> UsdSkel.Skeleton:
+    """Skeleton in the T-pose of this person's bone lengths. rest: (J, 3) world rest joints, offsets (J, 3),
+    frames (J, 3, 3) the joints' rest orientations (``bone_frames``)."""
     skel = UsdSkel.Skeleton.Define(stage, path)
     skel.CreateJointsAttr(joint_paths())
     skel.CreateJointNamesAttr(list(SKELETON.names))
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(eye, rest)))
-    rest_local = offsets.copy()
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(frames, rest)))
+    up_t = _parent_frames_t(frames)
+    rest_local = (up_t @ offsets[:, :, None])[..., 0]
     rest_local[0] = 0.0                                                        # root rest at the origin
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(eye, rest_local)))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(up_t @ frames, rest_local)))
     return skel
 
 
 def _define_animation(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, root: np.ndarray,
-                      quat: np.ndarray, offsets: np.ndarray) -> None:
-    """root (T, 3), quat (T, J, 4) wxyz, offsets (J, 3). Samples at every time code, scales included
-    (some viewers drop an animation with unauthored scales)."""
+                      local: np.ndarray, offsets: np.ndarray, frames: np.ndarray) -> None:
+    """root (T, 3), local (T, J, 3, 3) rotations between the joint frames (``local_in_frames``), offsets
+    (J, 3), frames (J, 3, 3). Samples at every time code, scales included (some viewers drop an
+    animation with unauthored scales)."""
+    quat = matrix_to_quaternion(torch.from_numpy(local)).numpy()               # (T, J, 4) wxyz
+    offsets = (_parent_frames_t(frames) @ offsets[:, :, None])[..., 0]        # in the parents' frames
     T, J, _ = quat.shape
     anim = UsdSkel.Animation.Define(stage, path)
     anim.CreateJointsAttr(joint_paths())

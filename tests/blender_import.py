@@ -5,7 +5,7 @@ dependency) and nothing of seqprior (Blender bundles its own OpenUSD; usd-core's
 could clash). usage: python blender_import.py FILE.usd POINTS.json OUT.json
 POINTS.json: {"points": [[x, y, z], ...] in the file's Y-up world, "width": W, "height": H}, projected
 through the imported camera. OUT.json, in the file's Y-up world (Blender's Z-up undone):
-{"fps", "frame_range", "armatures": {name: {"parent", "bones": [...], "heads": [frame][bone][xyz]}},
+{"fps", "frame_range", "armatures": {name: {"parent", "bones": [...], "heads"/"tails": [frame][bone][xyz]}},
  "meshes": [{"name", "armature", "groups", "points": [frame][vertex][xyz] deformed}], "camera_uv": [[u, v], ...] pixels,
  "camera_mm": [focal length, sensor width] as Blender shows them}.
 """
@@ -24,12 +24,12 @@ def to_y_up(points) -> list:
     return (np.asarray(points, dtype=np.float64) @ Z_UP_TO_Y_UP.T).tolist()
 
 
-def armature_heads(scene, arm) -> list:
-    """Every frame's bone heads in world coordinates, (T, bones, 3) Y up."""
+def armature_ends(scene, arm, end: str) -> list:
+    """Every frame's bone heads or tails (``end``) in world coordinates, (T, bones, 3) Y up."""
     out = []
     for t in range(scene.frame_start, scene.frame_end + 1):
         scene.frame_set(t)
-        out.append(to_y_up([list(arm.matrix_world @ b.head) for b in arm.pose.bones]))
+        out.append(to_y_up([list(arm.matrix_world @ getattr(b, end)) for b in arm.pose.bones]))
     return out
 
 
@@ -72,7 +72,7 @@ def main(usd_path: str, points_path: str, out_path: str) -> None:
         scene.camera = cams[0]
     res = {"fps": scene.render.fps / scene.render.fps_base, "frame_range": [scene.frame_start, scene.frame_end],
            "armatures": {a.name: {"parent": a.parent.name if a.parent else None, "bones": [b.name for b in a.data.bones],
-                                   "heads": armature_heads(scene, a)}
+                                   "heads": armature_ends(scene, a, "head"), "tails": armature_ends(scene, a, "tail")}
                          for a in arms},
            "meshes": meshes,
            "camera_uv": camera_uv(scene, req["points"], req["width"], req["height"]) if cams else None,

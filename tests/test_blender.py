@@ -64,6 +64,21 @@ def test_bone_heads_sit_on_our_joints_at_every_frame(imported):
         np.testing.assert_allclose(np.array(a["heads"]), joints[p][:, order], atol=1e-4)
 
 
+def test_each_bone_points_at_its_child(imported):
+    """Blender draws a bone along its joint frame's y axis: ``usd_export.bone_frames`` puts that on the
+    bone to the child, so a leg bone points down the leg at every frame, not up."""
+    _, _, _, got = imported
+    for a in got["armatures"].values():
+        heads, tails = np.array(a["heads"]), np.array(a["tails"])                # (T, 22, 3)
+        for i, name in enumerate(a["bones"]):
+            kids = [k for k, n in enumerate(a["bones"]) if PARENTS[JOINT_NAMES.index(n)] == JOINT_NAMES.index(name)]
+            if len(kids) != 1:
+                continue
+            bone, to_child = tails[:, i] - heads[:, i], heads[:, kids[0]] - heads[:, i]
+            cos = (bone * to_child).sum(-1) / np.linalg.norm(bone, axis=-1) / np.linalg.norm(to_child, axis=-1)
+            assert cos.min() > 0.9999, name
+
+
 def test_each_mesh_is_skinned_to_its_armature(imported):
     _, _, _, got = imported
     arms = got["armatures"]

@@ -70,8 +70,33 @@ def test_skeleton_and_animation_samples(stage, motion):
             assert attr.GetTimeSamples() == list(range(T))
         tr = np.array(anim.GetTranslationsAttr().Get(3))
         np.testing.assert_allclose(tr[0], motion.root_pos[b, 3].numpy(), atol=1e-6)
-        np.testing.assert_allclose(tr[1:], scaled_offsets(motion.scales[b]).numpy()[1:], atol=1e-6)
+        off = scaled_offsets(motion.scales[b]).double().numpy()
+        up_t = np.stack([ue.bone_frames(off)[p].T for p in PARENTS[1:]])         # offsets in the parents' frames
+        np.testing.assert_allclose(tr[1:], (up_t @ off[1:, :, None])[..., 0], atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(tr[1:], axis=-1), np.linalg.norm(off[1:], axis=-1), atol=1e-6)
         np.testing.assert_array_equal(np.array(anim.GetScalesAttr().Get(7)), 1.0)
+
+
+def test_each_joint_frame_points_along_its_bone(stage, motion):
+    """A joint's USD frame has its y axis on the bone to its child (of several, the spine's) in every
+    pose, which is how a DCC draws the bone; its frame is orthonormal and right-handed."""
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath("/World/Person_0")), Usd.PrimDefaultPredicate)
+    query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath("/World/Person_0/Skeleton")))
+    pos = motion.fk()[0][0].double().numpy()                                     # (T, 22, 3)
+    main = {"pelvis": "spine1", "spine3": "neck"}
+    for t in (0, 4):
+        world = np.array(query.ComputeJointWorldTransforms(UsdGeom.XformCache(Usd.TimeCode(t))))  # (J, 4, 4) rows
+        R = np.swapaxes(world[:, :3, :3], -1, -2)                                 # ours: columns are the axes
+        np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-5)
+        np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-5)
+        for j, name in enumerate(JOINT_NAMES):
+            kids = [c for c, p in enumerate(PARENTS) if p == j]
+            if not kids:
+                continue
+            c = JOINT_NAMES.index(main[name]) if len(kids) > 1 else kids[0]
+            d = (pos[t, c] - pos[t, j]) / np.linalg.norm(pos[t, c] - pos[t, j])
+            np.testing.assert_allclose(R[j][:, 1], d, atol=1e-5)
 
 
 def test_transpose_convention():
