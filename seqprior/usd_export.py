@@ -100,8 +100,9 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
 def bone_frames(offsets: np.ndarray, parents=PARENTS) -> np.ndarray:
     """Rest orientations (J, 3, 3) (column vectors, joint -> world) of the USD joint frames from the rest
     offsets (J, 3): y along the bone to the joint's child (of several, the one highest above it: the
-    spine's), x kept as near the world's x as that allows (z for a bone along x); a joint without a
-    child takes its parent's frame, so its bone continues the parent's."""
+    spine's), x kept as near the world's x as that allows (for a bone along x, z kept at the world's
+    z); a joint without a child takes its parent's frame, so its bone continues the parent's. Joints
+    come after their parents (``PARENTS``)."""
     J = len(offsets)
     children = [[c for c in range(J) if parents[c] == j] for j in range(J)]
     frames = np.zeros((J, 3, 3))
