@@ -86,9 +86,10 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
         root_path = f"/World/{name}"
         UsdSkel.Root.Define(stage, root_path)
         frames = bone_frames(offsets[b])                                        # (J, 3, 3)
-        skel = _define_skeleton(stage, f"{root_path}/Skeleton", rest[b], offsets[b], frames)
+        local_offsets = offsets_in_frames(offsets[b], frames)                  # (J, 3)
+        skel = _define_skeleton(stage, f"{root_path}/Skeleton", rest[b], local_offsets, frames)
         _define_animation(stage, skel, f"{root_path}/Animation", root[b], local_in_frames(rot[b], frames),
-                          offsets[b], frames)
+                          local_offsets)
         head_len = SKELETON.head_top * float(m.scales[b, 0] * m.scales[b, group])
         _define_body(stage, skel, f"{root_path}/Body", rest[b], (head, head_len), b)
     if camera is not None:
@@ -131,33 +132,38 @@ def local_in_frames(rot: np.ndarray, frames: np.ndarray, parents=PARENTS) -> np.
     return _parent_frames_t(frames, parents) @ rot @ frames
 
 
+def offsets_in_frames(offsets: np.ndarray, frames: np.ndarray, parents=PARENTS) -> np.ndarray:
+    """Our rest offsets (J, 3) (world axes) in the USD frame of each joint's parent (J, 3)."""
+    return (_parent_frames_t(frames, parents) @ offsets[:, :, None])[..., 0]
+
+
 def _parent_frames_t(frames: np.ndarray, parents=PARENTS) -> np.ndarray:
     """(J, 3, 3) transposed frame of each joint's parent (the world's for the root)."""
     return np.stack([frames[p].T if p >= 0 else np.eye(3) for p in parents])
 
 
-def _define_skeleton(stage: Usd.Stage, path: str, rest: np.ndarray, offsets: np.ndarray,
+def _define_skeleton(stage: Usd.Stage, path: str, rest: np.ndarray, local_offsets: np.ndarray,
                      frames: np.ndarray) -> UsdSkel.Skeleton:
-    """Skeleton in the T-pose of this person's bone lengths. rest: (J, 3) world rest joints, offsets (J, 3),
-    frames (J, 3, 3) the joints' rest orientations (``bone_frames``)."""
+    """Skeleton in the T-pose of this person's bone lengths. rest: (J, 3) world rest joints,
+    local_offsets (J, 3) in the parents' frames (``offsets_in_frames``), frames (J, 3, 3) the joints'
+    rest orientations (``bone_frames``)."""
     skel = UsdSkel.Skeleton.Define(stage, path)
     skel.CreateJointsAttr(joint_paths())
     skel.CreateJointNamesAttr(list(SKELETON.names))
     skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(frames, rest)))
-    up_t = _parent_frames_t(frames)
-    rest_local = (up_t @ offsets[:, :, None])[..., 0]
+    rest_local = local_offsets.copy()
     rest_local[0] = 0.0                                                        # root rest at the origin
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(up_t @ frames, rest_local)))
+    rest_rot = local_in_frames(np.eye(3), frames)                              # the T-pose: our rotations identity
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(usd_matrix(rest_rot, rest_local)))
     return skel
 
 
 def _define_animation(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, root: np.ndarray,
-                      local: np.ndarray, offsets: np.ndarray, frames: np.ndarray) -> None:
-    """root (T, 3), local (T, J, 3, 3) rotations between the joint frames (``local_in_frames``), offsets
-    (J, 3), frames (J, 3, 3). Samples at every time code, scales included (some viewers drop an
-    animation with unauthored scales)."""
+                      local: np.ndarray, local_offsets: np.ndarray) -> None:
+    """root (T, 3), local (T, J, 3, 3) rotations between the joint frames (``local_in_frames``),
+    local_offsets (J, 3) in the parents' frames (``offsets_in_frames``). Samples at every time code,
+    scales included (some viewers drop an animation with unauthored scales)."""
     quat = matrix_to_quaternion(torch.from_numpy(local)).numpy()               # (T, J, 4) wxyz
-    offsets = (_parent_frames_t(frames) @ offsets[:, :, None])[..., 0]        # in the parents' frames
     T, J, _ = quat.shape
     anim = UsdSkel.Animation.Define(stage, path)
     anim.CreateJointsAttr(joint_paths())
@@ -165,7 +171,7 @@ def _define_animation(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, root:
     xyzw = np.ascontiguousarray(quat[..., [1, 2, 3, 0]], dtype=np.float32)    # Vt quat arrays are (x, y, z, w)
     ones = Vt.Vec3hArray.FromNumpy(np.ones((J, 3), np.float16))
     for t in range(T):
-        tr = offsets.copy()
+        tr = local_offsets.copy()
         tr[0] = root[t]
         tr_attr.Set(Vt.Vec3fArray.FromNumpy(tr.astype(np.float32)), Usd.TimeCode(t))
         rot_attr.Set(Vt.QuatfArray.FromNumpy(xyzw[t]), Usd.TimeCode(t))

@@ -71,7 +71,8 @@ def test_skeleton_and_animation_samples(stage, motion):
         tr = np.array(anim.GetTranslationsAttr().Get(3))
         np.testing.assert_allclose(tr[0], motion.root_pos[b, 3].numpy(), atol=1e-6)
         off = scaled_offsets(motion.scales[b]).double().numpy()
-        up_t = np.stack([ue.bone_frames(off)[p].T for p in PARENTS[1:]])         # offsets in the parents' frames
+        frames = ue.bone_frames(off)
+        up_t = np.stack([frames[p].T for p in PARENTS[1:]])                     # offsets in the parents' frames
         np.testing.assert_allclose(tr[1:], (up_t @ off[1:, :, None])[..., 0], atol=1e-6)
         np.testing.assert_allclose(np.linalg.norm(tr[1:], axis=-1), np.linalg.norm(off[1:], axis=-1), atol=1e-6)
         np.testing.assert_array_equal(np.array(anim.GetScalesAttr().Get(7)), 1.0)
