@@ -24,12 +24,13 @@ def to_y_up(points) -> list:
     return (np.asarray(points, dtype=np.float64) @ Z_UP_TO_Y_UP.T).tolist()
 
 
-def armature_ends(scene, arm, end: str) -> list:
-    """Every frame's bone heads or tails (``end``) in world coordinates, (T, bones, 3) Y up."""
-    out = []
+def armature_ends(scene, arm) -> dict:
+    """Every frame's bone heads and tails in world coordinates: {"heads", "tails"}: (T, bones, 3) Y up."""
+    out = {"heads": [], "tails": []}
     for t in range(scene.frame_start, scene.frame_end + 1):
         scene.frame_set(t)
-        out.append(to_y_up([list(arm.matrix_world @ getattr(b, end)) for b in arm.pose.bones]))
+        for end in ("head", "tail"):
+            out[end + "s"].append(to_y_up([list(arm.matrix_world @ getattr(b, end)) for b in arm.pose.bones]))
     return out
 
 
@@ -72,7 +73,7 @@ def main(usd_path: str, points_path: str, out_path: str) -> None:
         scene.camera = cams[0]
     res = {"fps": scene.render.fps / scene.render.fps_base, "frame_range": [scene.frame_start, scene.frame_end],
            "armatures": {a.name: {"parent": a.parent.name if a.parent else None, "bones": [b.name for b in a.data.bones],
-                                   "heads": armature_ends(scene, a, "head"), "tails": armature_ends(scene, a, "tail")}
+                                   **armature_ends(scene, a)}
                          for a in arms},
            "meshes": meshes,
            "camera_uv": camera_uv(scene, req["points"], req["width"], req["height"]) if cams else None,

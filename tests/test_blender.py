@@ -46,6 +46,11 @@ def imported(request, tmp_path_factory):
     return motion, camera, points, json.loads((d / "got.json").read_text())
 
 
+def person(armature: dict) -> int:
+    """Which person an imported armature is, from its parent ``Person_<p>``."""
+    return int(armature["parent"].split("_")[-1])
+
+
 def test_each_person_imports_as_an_armature_of_our_22_joints(imported):
     _, _, _, got = imported
     arms = got["armatures"]
@@ -59,7 +64,7 @@ def test_bone_heads_sit_on_our_joints_at_every_frame(imported):
     motion, _, _, got = imported
     joints = motion.fk()[0].double().numpy()                                  # (P, T, 22, 3) Y up
     for a in got["armatures"].values():
-        p = int(a["parent"].split("_")[-1])
+        p = person(a)
         order = [JOINT_NAMES.index(n) for n in a["bones"]]
         np.testing.assert_allclose(np.array(a["heads"]), joints[p][:, order], atol=1e-4)
 
@@ -94,7 +99,7 @@ def test_each_mesh_follows_its_skeleton_as_blender_deforms_it(imported):
     joints = motion.fk()[0].double().numpy()
     parents = [p for p in PARENTS if p >= 0]
     for m in got["meshes"]:
-        p = int(got["armatures"][m["armature"]]["parent"].split("_")[-1])
+        p = person(got["armatures"][m["armature"]])
         pts = np.array(m["points"])                                               # (T, V, 3)
         starts = pts.reshape(T, -1, 8, 3)[:, :21, :4].mean(2)                     # bone boxes 0..20, parent end
         np.testing.assert_allclose(starts, joints[p][:, parents], atol=1e-4)
