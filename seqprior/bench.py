@@ -25,11 +25,10 @@ from torch import Tensor
 from . import metrics, observations as obs
 from .bvh import BVHError, bvh_forward_kinematics, read_bvh
 from .camera import Camera
-from .examples import LIMB_JOINTS
 from .ground import CONTACT_JOINTS, foot_clearance, foot_contacts
 from .keypoint_formats import CANONICAL, convention_shifts, load_format, marker_positions
 from .keypoints import Keypoints
-from .mocap_markers import source_feet, source_keypoints, source_limb_joints
+from .mocap_markers import LIMB_JOINTS, source_feet, source_keypoints, source_limb_joints
 from .motion import Motion
 from .rotations import yaw_matrix
 from .skeleton import JOINT_NAMES

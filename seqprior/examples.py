@@ -2,8 +2,9 @@
 
 Each example is a CMU clip resampled to 30 fps, placed before a static level camera (1920x1080,
 focal 1500 px, 1.3 m above the ground, seeded random heading, moved back until the person stays in
-view), with BODY_25 keypoints projected from the source skeleton's own joints (virtual markers: the
-offsets of ``assets/keypoints/body25.json`` applied in the source joints' frames), 2 px noise and
+view), with BODY_25 keypoints projected from the source skeleton's own joints
+(``mocap_markers.source_keypoints``: the offsets of ``assets/keypoints/body25.json`` applied in the
+source joints' frames), 2 px noise and
 confidences 0.8-0.95, then corrupted per scenario. Written as OpenPose frame files + ``camera.json``,
 plus ``ground_truth.npz``: the 12 limb joints of the source in the camera's gravity-view frame.
 """
@@ -23,31 +24,16 @@ from torch import Tensor
 
 from .bvh import bvh_forward_kinematics, read_bvh
 from .camera import Camera
-from .keypoint_formats import CANONICAL, rest_markers
+from .keypoint_formats import CANONICAL
 from .keypoints import Keypoints, write_openpose_folder
+from .mocap_markers import LIMB_JOINTS, source_joints, source_keypoints, source_limb_joints
 from .rotations import axis_rotation
-from .skeleton import JOINT_NAMES, rest_joints
 
 FPS = 30.0
 IMAGE = dict(width=1920, height=1080, focal=1500)
 CAMERA_HEIGHT = 1.3
-LIMB_JOINTS = ("left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
-               "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist")
 LEG_KEYPOINTS = ("MidHip", "RHip", "RKnee", "RAnkle", "LHip", "LKnee", "LAnkle",
                  "LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")
-
-# Our joints -> CMU (cgspeed BVH) joints, for the joints BODY_25 markers hang on. CMU's zero pose is a
-# T-pose facing +Z with the left side at +X, like ours, so our rest-frame offsets apply as they are.
-CMU_JOINTS = {"pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "left_knee": "LeftLeg",
-              "right_knee": "RightLeg", "left_ankle": "LeftFoot", "right_ankle": "RightFoot",
-              "left_foot": "LeftToeBase", "right_foot": "RightToeBase", "neck": "Neck1", "head": "Head",
-              "left_shoulder": "LeftArm", "right_shoulder": "RightArm", "left_elbow": "LeftForeArm",
-              "right_elbow": "RightForeArm", "left_wrist": "LeftHand", "right_wrist": "RightHand"}
-# Markers placed relative to other joints than the one they ride on: the OpenPose neck is the midpoint of
-# the shoulders, the hip keypoints sit a fixed step from the hip joints (CMU's hip joints are not ours).
-ANCHORS = {"Neck": ("left_shoulder", "right_shoulder"), "MidHip": ("left_hip", "right_hip"),
-           "LHip": ("left_hip",), "RHip": ("right_hip",)}
-
 
 @dataclass(frozen=True)
 class ExampleSpec:
@@ -64,28 +50,6 @@ EXAMPLES = (
     ExampleSpec("walk_legs_hidden", "05_01.bvh", 0.0, 4.9, "legs_hidden", 2),
     ExampleSpec("dance_missing_frames", "05_02.bvh", 1.0, 5.0, "missing_frames", 3),
 )
-
-
-def marker_table() -> tuple[list[tuple[str, ...]], list[str], Tensor]:
-    """Per BODY_25 keypoint: anchor joints (ours; the marker is their mean plus an offset), the joint whose
-    rotation carries the offset, and the offset (25, 3), all from our rest pose and the body25 table."""
-    rest = rest_joints()
-    anchors = [ANCHORS.get(n, (JOINT_NAMES[j],)) for n, j in zip(CANONICAL.names, CANONICAL.joints)]
-    frames = [JOINT_NAMES[j] for j in CANONICAL.joints]
-    idx = lambda names: [JOINT_NAMES.index(n) for n in names]  # noqa: E731
-    offsets = torch.stack([m - rest[idx(a)].mean(0) for m, a in zip(rest_markers(CANONICAL), anchors)])
-    return anchors, frames, offsets.to(torch.float64)
-
-
-def source_markers(pos: Tensor, glob: Tensor, names: list[str]) -> Tensor:
-    """BODY_25 keypoints in 3D from a CMU skeleton. pos (F, Jb, 3), glob (F, Jb, 3, 3) -> (F, 25, 3)."""
-    anchors, frames, offsets = marker_table()
-    src = lambda ours: names.index(CMU_JOINTS[ours])  # noqa: E731
-    out = []
-    for a, f, off in zip(anchors, frames, offsets):
-        base = pos[:, [src(j) for j in a]].mean(1)
-        out.append(base + glob[:, src(f)] @ off.to(pos.dtype))
-    return torch.stack(out, 1)
 
 
 def place_before_camera(points: Tensor, root: Tensor, heading: float, cam: Camera,
@@ -133,11 +97,12 @@ def build_example(spec: ExampleSpec, bvh_dir: Path, out: Path) -> dict:
     idx = (spec.start + torch.arange(int(round(spec.seconds * FPS))) / FPS) * clip.fps
     idx = idx.round().long().clamp(max=clip.frames - 1)        # 120 -> 30 fps: nearest source frames
     pos, glob = pos[idx], glob[idx]
-    markers = source_markers(pos, glob, clip.names)
-    limbs = pos[:, [clip.names.index(CMU_JOINTS[j]) for j in LIMB_JOINTS]]
+    markers = source_keypoints(pos, clip.names, CANONICAL.name, glob)
+    limbs = source_limb_joints(pos, clip.names)
+    root = source_joints(pos, clip.names, ("pelvis",))[:, 0]                # (F, 3)
     cam = Camera.from_image(**IMAGE)
     heading = float(torch.rand((), generator=gen, dtype=torch.float64)) * 2 * math.pi
-    R, t = place_before_camera(torch.cat([markers, limbs], 1), pos[:, clip.names.index("Hips")], heading, cam)
+    R, t = place_before_camera(torch.cat([markers, limbs], 1), root, heading, cam)
     uv, _ = cam.project((markers @ R.T + t).float())
     uv = uv + 2.0 * torch.randn(uv.shape, generator=gen)
     conf = 0.8 + 0.15 * torch.rand(uv.shape[:-1], generator=gen)
@@ -151,7 +116,7 @@ def build_example(spec: ExampleSpec, bvh_dir: Path, out: Path) -> dict:
     np.savez_compressed(folder / "ground_truth.npz", joints=(limbs @ R.T + t).float().numpy(),
                         names=np.array(LIMB_JOINTS), fps=np.float32(FPS), hidden=hidden.numpy(),
                         camera_height=np.float32(CAMERA_HEIGHT), source=np.array(spec.bvh))
-    root_depth = (pos[:, clip.names.index("Hips")] @ R.T + t)[:, 2]
+    root_depth = (root @ R.T + t)[:, 2]
     return {"name": spec.name, "frames": int(data.shape[0]), "mean_depth_m": round(float(root_depth.mean()), 2),
             "heading_deg": round(math.degrees(heading), 1), "hidden_frames": int((conf == 0).all(-1).sum())}
 

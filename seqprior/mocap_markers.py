@@ -4,10 +4,10 @@ The benchmark's 2D comes from the source skeleton's own joints, not from our ret
 so the body differs from ours as a real person's would. Each keypoint of a format is its anchor
 (the source joint it rides on, or the mean of several: the OpenPose neck is the midpoint of the
 shoulders, the hips are placed from the hip joints) plus its offset from that anchor in our rest
-pose, turned by the frame of the joint it rides on. The joint-to-source table and the anchors are
-``seqprior.examples``' (shared, not copied). Frames come from the source's global rotations when
-given (CMU's zero pose is a T-pose facing +Z like ours, so rest-frame offsets apply as they are),
-else from positions: two bone directions per joint, matched to the same directions in our rest pose.
+pose, turned by the frame of the joint it rides on (``CMU_JOINTS``, ``ANCHORS``). Frames come from
+the source's global rotations when given (CMU's zero pose is a T-pose facing +Z like ours, so
+rest-frame offsets apply as they are), else from positions: two bone directions per joint, matched
+to the same directions in our rest pose.
 """
 from __future__ import annotations
 
@@ -17,10 +17,22 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from .examples import ANCHORS, CMU_JOINTS, LIMB_JOINTS
 from .keypoint_formats import CANONICAL, load_format, marker_positions, rest_markers
 from .skeleton import JOINT_NAMES, rest_joints
 
+LIMB_JOINTS = ("left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+               "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist")
+# Our joints -> CMU (cgspeed BVH) joints, for the joints BODY_25 markers hang on. CMU's zero pose is a
+# T-pose facing +Z with the left side at +X, like ours, so our rest-frame offsets apply as they are.
+CMU_JOINTS = {"pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "left_knee": "LeftLeg",
+              "right_knee": "RightLeg", "left_ankle": "LeftFoot", "right_ankle": "RightFoot",
+              "left_foot": "LeftToeBase", "right_foot": "RightToeBase", "neck": "Neck1", "head": "Head",
+              "left_shoulder": "LeftArm", "right_shoulder": "RightArm", "left_elbow": "LeftForeArm",
+              "right_elbow": "RightForeArm", "left_wrist": "LeftHand", "right_wrist": "RightHand"}
+# Markers placed relative to other joints than the one they ride on: the OpenPose neck is the midpoint of
+# the shoulders, the hip keypoints sit a fixed step from the hip joints (CMU's hip joints are not ours).
+ANCHORS = {"Neck": ("left_shoulder", "right_shoulder"), "MidHip": ("left_hip", "right_hip"),
+           "LHip": ("left_hip",), "RHip": ("right_hip",)}
 FEET = ("left_ankle", "left_foot", "right_ankle", "right_foot")   # the contact joints, in contact order
 # our joint -> the two directions (from, to joints) that define its frame when only positions are known
 FRAME_AXES = {
@@ -47,7 +59,7 @@ def source_joints(pos: Tensor, names: list[str], joints: tuple[str, ...]) -> Ten
 
 
 def source_limb_joints(pos: Tensor, names: list[str]) -> Tensor:
-    """The 12 limb joints (``examples.LIMB_JOINTS`` order: hips, knees, ankles, shoulders, elbows,
+    """The 12 limb joints (``LIMB_JOINTS`` order: hips, knees, ankles, shoulders, elbows,
     wrists, left then right). pos (F, Jb, 3) -> (F, 12, 3)."""
     return source_joints(pos, names, LIMB_JOINTS)
 
