@@ -220,6 +220,14 @@ def _read_coco_json(path: Path) -> _Raw:
     return _Raw(frames, "coco17", ids=[[d["track_id"] for d in ds] for ds in per_frame] if tracked else None)
 
 
+def _npz_array(z, key: str, path: Path) -> np.ndarray:
+    try:
+        return z[key]
+    except ValueError:                          # pickled objects, refused with allow_pickle=False
+        raise KeypointError(path, f"'{key}' holds Python objects, which are not read: save numbers "
+                                  "(keypoints) and a string (format)") from None
+
+
 def _npz_scalar(z, key: str, path: Path, cast):
     if key not in z.files:
         return None
@@ -233,6 +241,10 @@ def _npz_scalar(z, key: str, path: Path, cast):
 
 
 def _read_npz(path: Path) -> _Raw:
+    # numpy reads a file that is not a zip archive as a pickle, and its error then suggests
+    # allow_pickle: name what the file is instead
+    if path.is_file() and not zipfile.is_zipfile(path):
+        raise KeypointError(path, "not an .npz file (no zip archive of arrays)")
     try:
         z = np.load(path, allow_pickle=False)
     except (zipfile.BadZipFile, ValueError, OSError) as e:
@@ -241,10 +253,11 @@ def _read_npz(path: Path) -> _Raw:
         for key in ("keypoints", "format"):
             if key not in z.files:
                 raise KeypointError(path, f"missing array '{key}' (has: {', '.join(z.files) or 'none'})")
-        fmt = str(np.asarray(z["format"]).reshape(-1)[0]) if z["format"].size else ""
+        fmt = _npz_array(z, "format", path)
+        fmt = str(np.asarray(fmt).reshape(-1)[0]) if fmt.size else ""
         if fmt not in FORMATS:
             raise KeypointError(path, f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
-        kp, K = z["keypoints"], load_format(fmt).num_keypoints
+        kp, K = _npz_array(z, "keypoints", path), load_format(fmt).num_keypoints
         if kp.ndim not in (3, 4) or kp.shape[-2:] != (K, 3) or kp.dtype.kind not in "fiu":
             raise KeypointError(path, f"keypoints must be numbers of shape (T, {K}, 3) or (P, T, {K}, 3) "
                                       f"for {fmt}, got {kp.dtype} {tuple(kp.shape)}")

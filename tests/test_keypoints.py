@@ -263,7 +263,11 @@ def test_malformed_coco_and_npz_inputs(tmp_path):
     np.savez(tmp_path / "inf.npz", keypoints=arr, format="body25")
     assert "inf.npz" in (m := _error(tmp_path / "inf.npz")) and "inf" in m
     (tmp_path / "broken.npz").write_bytes(b"not a zip")
-    assert "broken.npz" in _error(tmp_path / "broken.npz")
+    assert "broken.npz" in (m := _error(tmp_path / "broken.npz")) and "zip" in m and "pickle" not in m
+    np.savez(tmp_path / "obj.npz", keypoints=np.array([{"x": 1}], dtype=object), format="body25")
+    assert "obj.npz" in (m := _error(tmp_path / "obj.npz")) and "'keypoints'" in m and "pickle" not in m
+    np.savez(tmp_path / "objfmt.npz", keypoints=arr, format=np.array([None], dtype=object))
+    assert "objfmt.npz" in (m := _error(tmp_path / "objfmt.npz")) and "'format'" in m
 
 
 # ---------------------------------------------------------------------------------------------- examples
