@@ -1,5 +1,4 @@
 """The README's Python example runs as written (on the shipped checkpoint and example)."""
-import os
 import re
 from pathlib import Path
 
