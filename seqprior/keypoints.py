@@ -253,8 +253,8 @@ def _read_npz(path: Path) -> _Raw:
         for key in ("keypoints", "format"):
             if key not in z.files:
                 raise KeypointError(path, f"missing array '{key}' (has: {', '.join(z.files) or 'none'})")
-        fmt = _npz_array(z, "format", path)
-        fmt = str(np.asarray(fmt).reshape(-1)[0]) if fmt.size else ""
+        named = _npz_array(z, "format", path)
+        fmt = str(np.asarray(named).reshape(-1)[0]) if named.size else ""
         if fmt not in FORMATS:
             raise KeypointError(path, f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
         kp, K = _npz_array(z, "keypoints", path), load_format(fmt).num_keypoints
