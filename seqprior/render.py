@@ -15,6 +15,7 @@ from .skeleton import PARENTS, SKELETON
 
 BACKGROUND = (245, 245, 240)
 LEFT, RIGHT, CENTRE = (40, 110, 220), (220, 70, 40), (60, 60, 60)
+OVERLAY_CENTRE = (200, 200, 200)   # the centre joints on the overlay's dark background
 
 
 class RenderError(ValueError):
@@ -32,6 +33,17 @@ def side_colors(names=SKELETON.names) -> np.ndarray:
     """(J, 3) uint8: left joints blue, right joints red, the rest grey (so left/right swaps show)."""
     return np.array([LEFT if n.startswith("left") else RIGHT if n.startswith("right") else CENTRE for n in names],
                     dtype=np.uint8)
+
+
+def overlay_colors(joints: int) -> np.ndarray:
+    """(joints, 3) uint8 for ``joints`` = P skeletons stacked (``side_colors`` per person, the centre
+    light for a dark background), or one light colour (1, 3) for any other joint count."""
+    persons, rest = divmod(joints, len(PARENTS))
+    if rest or not persons:
+        return np.array([OVERLAY_CENTRE], np.uint8)
+    colors = side_colors()
+    colors[(colors == CENTRE).all(-1)] = OVERLAY_CENTRE
+    return np.tile(colors, (persons, 1))
 
 
 def draw_line(canvas: np.ndarray, p0, p1, color, thickness: float = 2.0) -> np.ndarray:
@@ -158,7 +170,7 @@ def render_overlay_frames(joints_uv, kp, width: int, height: int, parents=PARENT
         s = min(1.0, max_side / max(w, h))
     size = (max(int(round(h * s)), 1), max(int(round(w * s)), 1), 3)
     off = np.array([x0, y0])                                                   # image pixels -> canvas
-    colors = side_colors() if uv.shape[1] == len(PARENTS) else CENTRE
+    colors = overlay_colors(uv.shape[1])
     frames = []
     for t in range(len(uv)):
         img = np.full(size, (30, 30, 30), np.uint8)

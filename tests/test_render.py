@@ -115,3 +115,18 @@ def test_gif_decodes_to_quantised_frames(tmp_path):
         f = f.astype(int)
         index = (f[..., 0] >> 5) << 5 | (f[..., 1] >> 5) << 2 | f[..., 2] >> 6
         np.testing.assert_array_equal(np.array(gif.convert("RGB")), rd._palette_332()[index])
+
+
+def test_overlay_draws_every_person_in_side_colours_and_the_centre_light():
+    m = _motion(B=1, T=2)
+    cam = Camera.from_image(640, 480)
+    uv, _ = cam.project(m.fk()[0][0])                                             # (T, 22, 2)
+    two = torch.cat([uv - torch.tensor([120.0, 0.0]), uv + torch.tensor([120.0, 0.0])], 1)   # (T, 44, 2)
+    J = uv.shape[1]
+    parents = [p + J * i if p >= 0 else -1 for i in range(2) for p in rd.PARENTS]
+    kp = torch.zeros(2, 1, 3)
+    img = rd.render_overlay_frames(two, kp, 640, 480, parents=parents, max_side=320, crop=False)[0]
+    half = img.shape[1] // 2
+    for side in (img[:, :half], img[:, half:]):                                  # each person on its half
+        for color in (rd.LEFT, rd.RIGHT, rd.OVERLAY_CENTRE):
+            assert (side == np.array(color, np.uint8)).all(-1).any(), color
