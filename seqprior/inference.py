@@ -74,6 +74,8 @@ def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> Non
         raise InputError(f"{path}: output must end in one of {', '.join(suffixes)}")
     if not path.parent.is_dir():
         raise InputError(f"{path}: output folder {path.parent} does not exist")
+    if path.is_dir():
+        raise InputError(f"{path}: output is a folder, not a file")
 
 
 def step_count(method: str, steps: int | None) -> int:

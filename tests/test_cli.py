@@ -48,7 +48,7 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
-                                     "bad_preview", "bad_pitch", "bad_size"])
+                                     "bad_preview", "bad_pitch", "bad_size", "out_is_folder"])
 def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
@@ -72,12 +72,19 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         extra = ["--preview", str(tmp_path / "preview.bmp")]
     elif problem == "bad_size":                    # the flag's own fault, not a missing camera.json
         extra = ["--image-size", "0", "1080"]
+    elif problem == "out_is_folder":
+        out = tmp_path / "taken.usda"
+        out.mkdir()
     code = main([str(inp), "-o", str(out), "--checkpoint", str(tiny_checkpoint), *extra])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
     if problem == "bad_size":
         assert "--image-size must be positive" in err, err
-    assert not out.exists() and not list(tmp_path.glob(".*tmp*"))
+    if problem == "out_is_folder":
+        assert "is a folder" in err and out.is_dir() and not list(out.iterdir()), err
+    else:
+        assert not out.exists()
+    assert not list(tmp_path.glob(".*tmp*"))
 
 
 @pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no shipped checkpoint")
