@@ -35,12 +35,14 @@ def main(argv=None) -> int:
     from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_output, parse_pitch, resolve_camera,
                                     run_method, write_output, write_preview)
     from seqprior.keypoints import KeypointError, read_keypoints
+    from seqprior.render import check_animation_writer
     from seqprior.training import resolve_device
     t0 = time.time()
     try:
         check_output(args.output)
         if args.preview:
             check_output(args.preview, PREVIEW_SUFFIXES)
+            check_animation_writer(args.preview)
         if args.steps is not None and not 1 <= args.steps <= 1000:
             raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")
         pitch = None if args.pitch is None else parse_pitch(args.pitch)

@@ -4,6 +4,7 @@ Images are (H, W, 3) uint8; pixel (u, v) is column u, row v, pixel centres at in
 """
 from __future__ import annotations
 
+import importlib.util
 import struct
 import zlib
 from pathlib import Path
@@ -236,6 +237,15 @@ def write_gif(path, frames: list[np.ndarray], fps: float) -> None:
     Path(path).write_bytes(b"".join(out) + b"\x3b")
 
 
+MP4_MODULES = ("imageio", "imageio_ffmpeg")
+
+
+def check_animation_writer(path) -> None:
+    """Before any work: what ``write_animation`` needs for ``path`` is installed (RenderError if not)."""
+    if Path(path).suffix.lower() == ".mp4" and not all(importlib.util.find_spec(m) for m in MP4_MODULES):
+        raise RenderError(f"{path}: .mp4 needs imageio and ffmpeg (pip install imageio imageio-ffmpeg)")
+
+
 def write_animation(path, frames: list[np.ndarray], fps: float = 30.0, n_sheet: int = 6) -> None:
     """.png: a contact sheet of ``n_sheet`` evenly spaced frames; .gif: animated GIF (no dependency);
     .mp4: needs imageio with its ffmpeg plugin."""
@@ -249,10 +259,8 @@ def write_animation(path, frames: list[np.ndarray], fps: float = 30.0, n_sheet: 
     elif ext == ".gif":
         write_gif(path, frames, fps)
     elif ext == ".mp4":
-        try:
-            import imageio.v2 as imageio
-            imageio.mimwrite(path, frames, fps=fps)
-        except ImportError as e:
-            raise RenderError(f"{path}: .mp4 needs imageio and ffmpeg (pip install imageio imageio-ffmpeg)") from e
+        check_animation_writer(path)
+        import imageio.v2 as imageio
+        imageio.mimwrite(path, frames, fps=fps)
     else:
         raise RenderError(f"{path}: unsupported animation format {ext!r} (use .png, .gif or .mp4)")

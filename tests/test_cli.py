@@ -48,8 +48,8 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
-                                     "bad_preview", "bad_pitch", "bad_size", "out_is_folder"])
-def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint):
+                                     "bad_preview", "bad_pitch", "bad_size", "out_is_folder", "mp4_no_writer"])
+def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint, monkeypatch):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
     if problem == "missing":
@@ -75,6 +75,10 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
     elif problem == "out_is_folder":
         out = tmp_path / "taken.usda"
         out.mkdir()
+    elif problem == "mp4_no_writer":                # found before any work: neither file is written
+        import seqprior.render as rd
+        monkeypatch.setattr(rd, "MP4_MODULES", ("imageio", "no_such_module_seqprior"))
+        extra = ["--preview", str(tmp_path / "preview.mp4")]
     code = main([str(inp), "-o", str(out), "--checkpoint", str(tiny_checkpoint), *extra])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
@@ -84,6 +88,8 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         assert "is a folder" in err and out.is_dir() and not list(out.iterdir()), err
     else:
         assert not out.exists()
+    if problem == "mp4_no_writer":
+        assert "imageio" in err and not (tmp_path / "preview.mp4").exists(), err
     assert not list(tmp_path.glob(".*tmp*"))
 
 
