@@ -157,7 +157,8 @@ class LifterTrainer:
         """Train to ``train.steps`` (or stop at ``stop_at``, as a kill would; for tests)."""
         tc = self.r.train
         self.out.mkdir(parents=True, exist_ok=True)
-        stream, loss = self.data.batches(workers=1), float("nan")
+        stream = self.data.batches(workers=1)
+        loss = self.history["loss"][-1] if self.history["loss"] else float("nan")   # a finished run resumed
         with Progress(tc.steps, "lifter", start=self.step) as bar:
             while self.step < min(tc.steps, stop_at or tc.steps):
                 t0 = time.time()

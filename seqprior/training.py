@@ -182,7 +182,7 @@ class Trainer:
         """Train to ``train.steps`` (or stop early at ``stop_at``, as a kill would; for tests)."""
         tc = self.p.train
         self.out.mkdir(parents=True, exist_ok=True)
-        last_loss = float("nan")
+        last_loss = self.history["loss"][-1] if self.history["loss"] else float("nan")   # a finished run resumed
         stream = self.data.batches(workers=1)   # made in a worker process, resumable exactly
         with Progress(tc.steps, "train", enabled=self.rank == 0, start=self.step) as bar:
             while self.step < min(tc.steps, stop_at or tc.steps):

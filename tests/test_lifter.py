@@ -60,9 +60,11 @@ def test_resume_matches_uninterrupted_and_attach_loads_with_the_prior(tmp_path):
     killed.run(stop_at=2)
     resumed = LifterTrainer(_run(), tmp_path / "killed", resume=True, **quiet)
     assert resumed.step == 2
-    resumed.run()
+    result = resumed.run()
     for a, b in zip(full.model.state_dict().values(), resumed.model.state_dict().values()):
         assert torch.equal(a, b)
+    done = LifterTrainer(_run(), tmp_path / "killed", resume=True, **quiet).run()   # finished: nothing to do
+    assert done["step"] == result["step"] and done["loss"] == result["loss"]
     tuned = LifterTrainer(_run(), tmp_path / "tuned", init=tmp_path / "full" / "last.pt", **quiet)
     assert tuned.step == 0
     for a, b in zip(full.model.state_dict().values(), tuned.model.state_dict().values()):

@@ -13,7 +13,8 @@ TINY_LIFTER = {"lifter": {"width": 16, "dilations": [1]},
                "data": {"frames": 16, "batch_size": 2}}
 
 
-@pytest.mark.parametrize("argv", [["--bvh", "no/such/dir"], ["--init", "no/such.pt"], ["--config", "no/such.json"]])
+@pytest.mark.parametrize("argv", [["--bvh", "no/such/dir"], ["--init", "no/such.pt"], ["--config", "no/such.json"],
+                                  ["--steps", "0"]])
 def test_train_bad_input(argv, tmp_path, capsys):
     preset = [] if argv[0] == "--config" else ["--preset", "tiny"]    # --config and --preset exclude each other
     assert train_cli.main(["--out", str(tmp_path / "run"), *argv, *preset]) == 2
@@ -26,7 +27,7 @@ def test_lifter_cli_bad_input_and_tiny_run_attaches(tmp_path, capsys, tiny_check
     cfg = tmp_path / "lifter.json"
     cfg.write_text(json.dumps(TINY_LIFTER))
     bad = [["--config", str(tmp_path / "missing.json")], ["--config", str(cfg), "--attach", str(tmp_path / "none.pt")],
-           ["--config", str(cfg), "--bvh", str(tmp_path / "nodir")]]
+           ["--config", str(cfg), "--bvh", str(tmp_path / "nodir")], ["--config", str(cfg), "--steps", "0"]]
     for argv in bad:
         assert lifter_cli.main([*argv, "--out", str(tmp_path / "run")]) == 2
         err = capsys.readouterr().err.strip().splitlines()

@@ -43,6 +43,8 @@ def test_resume_after_kill_matches_uninterrupted_run(tmp_path):
     assert ck["step"] == 4 and ck["config"] == p.to_dict()
     assert {"model", "ema", "optimizer", "rng", "stats", "schema_version"} <= set(ck)
     assert (tmp_path / "killed" / "loss.png").stat().st_size > 0
+    done = Trainer(p, tmp_path / "killed", device="cpu", resume=True, log=lambda *a: None).run()
+    assert done["step"] == 4 and done["loss"] == ck["history"]["loss"][-1]      # finished: its last loss
 
 
 def test_exported_checkpoint_loads_as_prior(tmp_path):
