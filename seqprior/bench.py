@@ -402,6 +402,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         ap.error(f"--fps must be positive, got {args.fps}")
     if not 0 < args.camera_height[0] <= args.camera_height[1]:
         ap.error(f"--camera-height needs 0 < LO <= HI, got {args.camera_height}")
+    if not all(s.strip().isdigit() and int(s) >= 1 for s in args.steps_list.split(",") if s):
+        ap.error(f"--steps-list needs step counts of at least 1, got {args.steps_list!r}")
     if args.quick:
         args.scenarios, args.scaling, args.steps_list = "clean", "", ""
         args.synthetic = 0 if args.synthetic is None else args.synthetic

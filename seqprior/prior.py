@@ -110,9 +110,12 @@ class Prior:
         """n unconditional motions of ``frames`` frames at ``fps``, world frame with the ground at y = 0
         (made at the prior's own frame rate and resampled: it knows motion at the speed it learnt it)."""
         from .ground import estimate_ground, to_world
+        if frames < 1 or n < 1:
+            raise ValueError(f"sample: frames and n must be at least 1, got frames={frames}, n={n}")
         g = torch.Generator().manual_seed(seed)
         work = frames if same_rate(fps, self.fps) else len(source_positions(frames, fps, self.fps))
         zeros = torch.zeros(n, work, FEATURE_DIM)
+        _check_steps(steps)
         x = self._sequential(zeros, zeros.bool(), steps or self.diffusion.sample_steps, g)
         motion = Motion.from_features(x, fps=self.fps)
         motion = plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
@@ -123,6 +126,7 @@ class Prior:
         known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly. A
         motion at another frame rate than the prior's is inpainted at the prior's (each of those frames
         known as the nearest input frame is) and resampled back."""
+        _check_steps(steps)
         T = motion.frames
         joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
         mask = feature_joint_mask(joints)                                                     # (B, T, D)
@@ -158,4 +162,11 @@ class Prior:
     def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int = 0, **kw) -> Motion:
         """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
         from .reconstruct import reconstruct
+        _check_steps(steps)
         return reconstruct(self, keypoints, camera, steps=steps, seed=seed, **kw)
+
+
+def _check_steps(steps: int | None) -> None:
+    """None takes the default; anything else must be a positive count (0 must not mean the default)."""
+    if steps is not None and steps < 1:
+        raise ValueError(f"steps must be at least 1 (or None for the default), got {steps}")

@@ -136,3 +136,11 @@ def test_evaluate_case_scores_a_perfect_method():
     broken = Motion(root.clone(), rot.clone(), torch.ones(1, T, 4))
     broken.root_pos[0, 3] = float("nan")
     assert bench.evaluate_case(lambda kp, c: broken, case)["failed_frames"] == 1
+
+
+@pytest.mark.parametrize("argv", [["--steps-list", "0,5"], ["--steps-list", "x"], ["--fps", "0"]])
+def test_bench_refuses_bad_arguments(argv, capsys):
+    from seqprior import bench
+    with pytest.raises(SystemExit) as e:
+        bench.parse_args(argv)
+    assert e.value.code == 2 and "error:" in capsys.readouterr().err

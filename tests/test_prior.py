@@ -32,6 +32,19 @@ def test_inpaint_keeps_known_frames_and_joints(tiny_checkpoint):
     assert torch.allclose(out.root_pos, motion.root_pos, atol=1e-5)
 
 
+def test_api_refuses_empty_requests_and_zero_steps(tiny_checkpoint):
+    prior = Prior.load(tiny_checkpoint)
+    for kw in (dict(frames=0), dict(n=0), dict(steps=0)):
+        with pytest.raises(ValueError, match="at least 1"):
+            prior.sample(**{"frames": 10, **kw})
+    motion = prior.sample(frames=10, steps=1)
+    with pytest.raises(ValueError, match="steps must be at least 1"):
+        prior.inpaint(motion, torch.ones(10, dtype=torch.bool), steps=0)
+    kp, cam = _keypoints(10)
+    with pytest.raises(ValueError, match="steps must be at least 1"):
+        prior.reconstruct(kp, cam, steps=0)
+
+
 def _keypoints(frames: int, persons: int = 1):
     motion = generate(persons, SyntheticConfig(frames=max(frames, 16)), torch.Generator().manual_seed(1))[0]
     motion = motion[:] if frames >= 16 else type(motion)(motion.root_pos[:, :frames], motion.rot[:, :frames],
