@@ -8,22 +8,28 @@ import sys
 import time
 from pathlib import Path
 
+DESCRIPTION = ("2D keypoints (OpenPose folder, COCO-17 .json, .npz) -> 3D skeletal motion in USD, or joint "
+               "positions in .npz / .json. Bad input: one line on stderr, exit 2, and no output file.")
+
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="seqprior-infer", description=__doc__)
+    ap = argparse.ArgumentParser(prog="seqprior-infer", description=DESCRIPTION)
     ap.add_argument("input", type=Path, help="OpenPose folder, COCO-17 .json or .npz")
     ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json")
-    ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"))
+    ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"),
+                    help="image size in pixels (default: camera.json's, else the input's own)")
     ap.add_argument("--focal", type=float, help="focal length in pixels (default: camera.json or a default FOV)")
     ap.add_argument("--pitch", metavar="DEG|auto", help="camera pitch in degrees, > 0 looks up, or 'auto': "
                     "estimated from the feet where they cross a floor in depth, else level (default: "
                     "camera.json's, else level)")
     ap.add_argument("--fps", type=float, help="frame rate (default: the input's, else 30; other rates than 30 are "
                     "reconstructed at 30 and resampled back)")
-    ap.add_argument("--method", choices=("prior", "fit"), default="prior")
+    ap.add_argument("--method", choices=("prior", "fit"), default="prior",
+                    help="prior: the learnt motion prior (default); fit: the per-frame fitting baseline")
     ap.add_argument("--steps", type=int, help="denoising steps (default: 5, ReconstructConfig.steps)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    ap.add_argument("--seed", type=int, default=0, help="sampling seed: the same seed gives the same motion")
+    ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                    help="auto: CUDA when available, else the CPU")
     ap.add_argument("--checkpoint", type=Path, help="prior checkpoint (default: the shipped one)")
     ap.add_argument("--preview", type=Path, help="also render FILE.png|.gif|.mp4 of the result over the 2D")
     return ap.parse_args(argv)
