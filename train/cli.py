@@ -9,14 +9,16 @@ from pathlib import Path
 
 def parse_args(argv=None) -> argparse.Namespace:
     from seqprior.config import PRESET_NAMES
-    ap = argparse.ArgumentParser(prog="seqprior-train", description=__doc__)
+    ap = argparse.ArgumentParser(prog="seqprior-train", description="Train the motion prior on synthetic motion "
+                                 "(and your own BVH mocap with --bvh). Bad input: one line on stderr, exit 2.")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--preset", choices=PRESET_NAMES, default=None, help="named config (default: small)")
     src.add_argument("--config", type=Path, help="JSON config: {'preset': ..., 'model': {...}, 'train': {...}, ...}")
     ap.add_argument("--out", type=Path, required=True, help="run folder: last.pt, loss.png, log")
     ap.add_argument("--steps", type=int, help="total training steps (overrides the config)")
     ap.add_argument("--bvh", type=Path, help="mix in every .bvh below this folder (retargeted)")
-    ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                    help="auto: CUDA when available, else the CPU")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--init", type=Path, help="fine-tune: start from this checkpoint's weights (same model config)")
     ap.add_argument("--export", type=Path, help="also write a small inference checkpoint (fp16 EMA) here")
