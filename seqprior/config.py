@@ -36,6 +36,10 @@ class TrainConfig:
     stats_windows: int = 1024         # windows used for the feature normalisation statistics
     loss: LossWeights = field(default_factory=LossWeights)
 
+    def __post_init__(self):
+        if self.steps < 1:
+            raise ValueError(f"train steps must be at least 1, got {self.steps}")
+
 
 def _data_config_type():
     from .data import DataConfig  # the data pipeline pulls in the generators: import late

@@ -49,7 +49,7 @@ def training_times(n: int, power: float, generator: torch.Generator) -> Tensor:
 def sample_times(steps: int, cfg: DiffusionConfig = DiffusionConfig()) -> Tensor:
     """Decreasing times (steps + 1,) from 1 to 0 for a sampler with ``steps`` denoiser calls."""
     if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+        raise ValueError(f"steps must be at least 1, got {steps}")
     u = torch.linspace(1.0, 0.0, steps + 1)
     return u ** cfg.rho
 

@@ -86,7 +86,7 @@ def step_count(method: str, steps: int | None) -> int:
         return sum(fc.iterations) + fc.coarse_iterations
     from .reconstruct import ReconstructConfig
     rc = ReconstructConfig()
-    return (steps or rc.steps) + rc.refine_root_iters + rc.refine_coarse_iters + rc.refine_iters
+    return (rc.steps if steps is None else steps) + rc.refine_root_iters + rc.refine_coarse_iters + rc.refine_iters
 
 
 def run_method(method: str, kp: Keypoints, camera: Camera, steps: int | None, seed: int,

@@ -36,6 +36,10 @@ class LifterTrainConfig:
     ckpt_every: int = 200
     seed: int = 0
 
+    def __post_init__(self):
+        if self.steps < 1:
+            raise ValueError(f"train steps must be at least 1, got {self.steps}")
+
 
 def _default_data():
     from .config import get_preset

@@ -115,8 +115,7 @@ class Prior:
         g = torch.Generator().manual_seed(seed)
         work = frames if same_rate(fps, self.fps) else len(source_positions(frames, fps, self.fps))
         zeros = torch.zeros(n, work, FEATURE_DIM)
-        _check_steps(steps)
-        x = self._sequential(zeros, zeros.bool(), steps or self.diffusion.sample_steps, g)
+        x = self._sequential(zeros, zeros.bool(), self._steps(steps), g)
         motion = Motion.from_features(x, fps=self.fps)
         motion = plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
         return motion if same_rate(fps, self.fps) else resample_motion(motion, fps, frames)
@@ -126,7 +125,6 @@ class Prior:
         known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly. A
         motion at another frame rate than the prior's is inpainted at the prior's (each of those frames
         known as the nearest input frame is) and resampled back."""
-        _check_steps(steps)
         T = motion.frames
         joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
         mask = feature_joint_mask(joints)                                                     # (B, T, D)
@@ -140,7 +138,7 @@ class Prior:
         shift = self._virtual_camera_shift(x0, mask)
         x = x0.clone()
         x[..., ROOT_POS] -= shift
-        y = self._sequential(x, mask, steps or self.diffusion.sample_steps, torch.Generator().manual_seed(seed))
+        y = self._sequential(x, mask, self._steps(steps), torch.Generator().manual_seed(seed))
         y[..., ROOT_POS] += shift
         y = torch.where(mask, x0, y)
         scales = motion.scales.cpu()
@@ -148,6 +146,10 @@ class Prior:
                           joints)
         free = ~joints[..., 0]
         return plant_feet(lock_feet(out, free=free), free=free)
+
+    def _steps(self, steps: int | None) -> int:
+        """None: the diffusion config's count; any other value goes to the sampler, which refuses < 1."""
+        return self.diffusion.sample_steps if steps is None else steps
 
     @staticmethod
     def _virtual_camera_shift(x: Tensor, mask: Tensor) -> Tensor:
@@ -162,11 +164,4 @@ class Prior:
     def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int = 0, **kw) -> Motion:
         """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
         from .reconstruct import reconstruct
-        _check_steps(steps)
         return reconstruct(self, keypoints, camera, steps=steps, seed=seed, **kw)
-
-
-def _check_steps(steps: int | None) -> None:
-    """None takes the default; anything else must be a positive count (0 must not mean the default)."""
-    if steps is not None and steps < 1:
-        raise ValueError(f"steps must be at least 1 (or None for the default), got {steps}")

@@ -318,7 +318,7 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
     (0, camera_height, 0)), at the input's fps. ``steps`` None: ``cfg.steps``. Input at another frame
     rate than the prior's is reconstructed at the prior's (the prior and the lifter know motion at the
     speed they learnt it; 12 held-out segments at 60 fps: WA 170 mm without this) and resampled back."""
-    steps = steps or cfg.steps
+    steps = cfg.steps if steps is None else steps                               # 0 is refused by the sampler
     fps = float(keypoints.fps or 30.0)
     if keypoints.frames > 1 and not same_rate(fps, prior.fps):
         work = reconstruct(prior, resample_keypoints(keypoints, prior.fps), camera, steps, seed, cfg)

@@ -36,8 +36,6 @@ def main(argv=None) -> int:
             raise ValueError(f"{args.init}: --init checkpoint not found")
         if args.bvh is not None and not args.bvh.is_dir():
             raise ValueError(f"{args.bvh}: --bvh is not a folder")
-        if args.steps is not None and args.steps < 1:
-            raise ValueError(f"--steps must be at least 1, got {args.steps}")
         preset = with_overrides(preset, train={"steps": args.steps} if args.steps is not None else {},
                                 data={"bvh_dir": str(args.bvh.resolve())} if args.bvh else {})
         trainer = Trainer(preset, args.out, device=args.device, resume=args.resume, init=args.init)

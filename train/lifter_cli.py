@@ -34,8 +34,6 @@ def main(argv=None) -> int:
             raise ValueError(f"{args.bvh}: --bvh is not a folder")
         if args.attach is not None:
             load_checkpoint(args.attach)           # fail now, not after the training
-        if args.steps is not None and args.steps < 1:
-            raise ValueError(f"--steps must be at least 1, got {args.steps}")
         run = replace(run, train=replace(run.train, steps=args.steps if args.steps is not None else run.train.steps),
                       data=replace(run.data, bvh_dir=str(args.bvh.resolve())) if args.bvh else run.data)
         if args.init is not None and not args.init.is_file():
