@@ -105,14 +105,17 @@ class _Raw:
 # validation helpers
 
 def _as_people(values, K: int, where: str | Path) -> np.ndarray:
-    """Flat x, y, c numbers for n people -> (n, K, 3) float64, confidence clamped, low confidence zeroed."""
+    """Flat x, y, c numbers for n people -> (n, K, 3) float64, confidence clamped, low confidence and NaN
+    keypoints zeroed (missing)."""
     try:
         a = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError):
         raise KeypointError(where, "keypoint values are not numbers") from None
     a = a.reshape(-1, K, 3)
-    if not np.isfinite(a).all():
-        raise KeypointError(where, "keypoints contain NaN or inf values")
+    if np.isinf(a).any():
+        raise KeypointError(where, "keypoints contain inf values")
+    # NaN is how many pipelines write "not detected": that keypoint is missing, like confidence 0
+    a[np.isnan(a).any(axis=-1)] = 0.0
     a[..., 2] = a[..., 2].clip(0.0, 1.0)
     a[a[..., 2] < MIN_CONFIDENCE] = 0.0
     return a

@@ -232,8 +232,13 @@ def test_malformed_openpose_inputs(tmp_path):
     assert "frame1_keypoints.json" in (m := _error(tmp_path / "count")) and "74" in m
     bad = list(good)
     bad[4] = float("nan")
-    write_frames(tmp_path / "nan", [[good], [bad]])
-    assert "frame1_keypoints.json" in (m := _error(tmp_path / "nan")) and "NaN" in m
+    write_frames(tmp_path / "nan", [[good], [bad]])  # NaN: that keypoint is missing, the rest is read
+    kp = read_keypoints(tmp_path / "nan").data
+    assert kp[0, 1, 1].tolist() == [0.0, 0.0, 0.0] and (kp[0, 1, 0] == kp[0, 0, 0]).all()
+    assert (kp[0, 1, 2:] == kp[0, 0, 2:]).all()
+    bad[4] = float("inf")
+    write_frames(tmp_path / "inf", [[good], [bad]])
+    assert "frame1_keypoints.json" in (m := _error(tmp_path / "inf")) and "inf" in m
     write_frames(tmp_path / "nobody", [[], []])
     assert "nobody" in (m := _error(tmp_path / "nobody")) and "no person" in m
     write_frames(tmp_path / "cam", [[good]])
