@@ -20,7 +20,7 @@ from torch import Tensor
 
 from .skeleton import ASSETS, JOINT_NAMES, NamedOffsets, rest_joints
 
-FORMATS = ("body25", "coco18", "coco17", "mediapipe33")
+FORMATS = ("body25", "coco18", "coco17", "halpe26", "mediapipe33")
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 Supported inputs (see DESIGN.md, INPUT): a folder of OpenPose ``*_keypoints.json`` frame files
 (BODY_25 or COCO-18, told apart by length; optional ``camera.json``), a COCO-17 result ``.json``
-(a list of detections or ``{"annotations": [...]}``), or a ``.npz`` with ``keypoints`` (T, K, 3) or
+(a list of detections or ``{"annotations": [...]}``), MMPose's saved predictions ``.json``
+(``instance_info``: COCO-17, Halpe-26 or COCO-WholeBody), or a ``.npz`` with ``keypoints`` (T, K, 3) or
 (P, T, K, 3) in pixels and ``format``. Everything becomes a ``Keypoints``: (P, T, K, 3) x, y,
 confidence in pixels, one track per person, confidence 0 (and x = y = 0) where a keypoint is missing.
 Every malformed input raises ``KeypointError`` with one line naming the file and the problem.
@@ -26,6 +27,10 @@ from .motion import source_positions
 MIN_CONFIDENCE = 0.05          # below this a keypoint counts as missing
 OPENPOSE_LENGTHS = {75: "body25", 54: "coco18"}
 COCO_LENGTH = 51
+# MMPose predictions by keypoints per instance: (format, per keypoint of the format the index it is
+# read from, -1 for none). COCO-WholeBody's body and feet (its first 23) go to Halpe-26's slots.
+MMPOSE_FORMATS = {17: ("coco17", tuple(range(17))), 26: ("halpe26", tuple(range(26))),
+                  133: ("halpe26", tuple(range(17)) + (-1, -1, -1, 17, 20, 18, 21, 19, 22))}
 
 
 class KeypointError(ValueError):
@@ -188,6 +193,14 @@ def _read_openpose_folder(folder: Path) -> _Raw:
     return _Raw(frames, fmt, fps=cam.get("fps"), width=cam.get("width"), height=cam.get("height"))
 
 
+def _frame_order(ids: list) -> tuple[list, bool]:
+    """Frame ids -> (the frames' ids in order, whether they are integers). Integer ids span min..max,
+    so missing ids are frames without detection; other ids sort by name (as strings)."""
+    if ids and all(isinstance(i, int) for i in ids):
+        return list(range(min(ids), max(ids) + 1)), True
+    return sorted(set(map(str, ids)), key=natural_key), False
+
+
 def _coco_detections(doc, path: Path) -> tuple[list, list | None]:
     """A COCO result document -> (detections, image ids listed in "images" or None)."""
     if isinstance(doc, dict) and isinstance(doc.get("annotations"), list):
@@ -196,21 +209,19 @@ def _coco_detections(doc, path: Path) -> tuple[list, list | None]:
         return doc["annotations"], ids or None
     if isinstance(doc, list):
         return doc, None
-    raise KeypointError(path, "expected a list of COCO detections or an object with 'annotations'")
+    raise KeypointError(path, "expected a list of COCO detections, an object with 'annotations' or MMPose "
+                              "predictions ('instance_info')")
 
 
-def _read_coco_json(path: Path) -> _Raw:
-    dets, image_ids = _coco_detections(_load_json(path), path)
+def _read_coco_json(doc, path: Path) -> _Raw:
+    dets, image_ids = _coco_detections(doc, path)
     for i, d in enumerate(dets):
         if not isinstance(d, dict) or "image_id" not in d or not isinstance(d.get("keypoints"), list):
             raise KeypointError(path, f"detection {i} lacks image_id or a keypoints list")
         if len(d["keypoints"]) != COCO_LENGTH:
             raise KeypointError(path, f"detection {i} has {len(d['keypoints'])} keypoint numbers; expected 51 (COCO-17)")
-    ids = image_ids or [d["image_id"] for d in dets]
-    if ids and all(isinstance(i, int) for i in ids):
-        order = list(range(min(ids), max(ids) + 1))  # integer ids: missing ids are frames without detection
-    else:
-        order = sorted(set(map(str, ids)), key=natural_key)
+    order, integer = _frame_order(image_ids or [d["image_id"] for d in dets])
+    if not integer:
         dets = [{**d, "image_id": str(d["image_id"])} for d in dets]
     where = {k: t for t, k in enumerate(order)}
     per_frame: list[list] = [[] for _ in order]
@@ -221,6 +232,59 @@ def _read_coco_json(path: Path) -> _Raw:
     tracked = bool(dets) and all(isinstance(d.get("track_id"), int) for d in dets)
     frames = [_as_people([d["keypoints"] for d in ds], 17, path) for ds in per_frame]
     return _Raw(frames, "coco17", ids=[[d["track_id"] for d in ds] for ds in per_frame] if tracked else None)
+
+
+def _mmpose_instance(inst, K: int, path: Path, where: str) -> np.ndarray:
+    """One MMPose instance (``keypoints`` (K, 2), ``keypoint_scores`` (K,)) -> (K, 3) x, y, score."""
+    kp = inst.get("keypoints") if isinstance(inst, dict) else None
+    sc = inst.get("keypoint_scores") if isinstance(inst, dict) else None
+    try:
+        xy, score = np.asarray(kp, dtype=np.float64), np.asarray(sc, dtype=np.float64)
+    except (TypeError, ValueError):
+        xy = score = np.zeros(0)
+    if xy.shape != (K, 2) or score.shape != (K,):
+        raise KeypointError(path, f"{where}: expected 'keypoints' ({K}, 2) and 'keypoint_scores' ({K},) numbers")
+    return np.concatenate([xy, score[:, None]], axis=1)
+
+
+def _read_mmpose_json(doc: dict, path: Path) -> _Raw:
+    """MMPose's saved predictions: ``{"meta_info", "instance_info": [{"frame_id", "instances": [...]},
+    ...]}`` for a video, or ``instance_info`` a list of instances for one image. Each instance has
+    ``keypoints`` (K, 2) in pixels and ``keypoint_scores`` (K,); K is 17 (COCO), 26 (Halpe) or 133
+    (COCO-WholeBody, whose body and feet are read); an integer ``track_id`` on every instance is used."""
+    info = doc["instance_info"]
+    if not isinstance(info, list):
+        raise KeypointError(path, "'instance_info' is not a list")
+    if not (info and all(isinstance(f, dict) and "instances" in f for f in info)):
+        info = [{"frame_id": 0, "instances": info}]          # one image
+    order, integer = _frame_order([f.get("frame_id", t) for t, f in enumerate(info)])
+    where = {k: t for t, k in enumerate(order)}
+    per_frame: list[list] = [[] for _ in order]
+    for t, f in enumerate(info):
+        if not isinstance(f["instances"], list):
+            raise KeypointError(path, f"instance_info[{t}]: 'instances' is not a list")
+        per_frame[where[f.get("frame_id", t) if integer else str(f.get("frame_id", t))]] += f["instances"]
+    first = next((i for ds in per_frame for i in ds), None)
+    K = len(first["keypoints"]) if isinstance(first, dict) and isinstance(first.get("keypoints"), list) else 17
+    if K not in MMPOSE_FORMATS:
+        raise KeypointError(path, f"MMPose instances with {K} keypoints; expected 17 (COCO), 26 (Halpe) or "
+                                  "133 (COCO-WholeBody)")
+    fmt, slots = MMPOSE_FORMATS[K]
+    frames, ids = [], []
+    for t, ds in enumerate(per_frame):
+        a = np.stack([_mmpose_instance(d, K, path, f"frame {order[t]}") for d in ds]) if ds else np.zeros((0, K, 3))
+        a = np.where(np.array(slots)[:, None] >= 0, a[:, [max(i, 0) for i in slots]], 0.0)
+        frames.append(_as_people(a, len(slots), path))
+        ids.append([d.get("track_id") for d in ds])
+    tracked = any(ids) and all(isinstance(i, int) for ds in ids for i in ds)
+    return _Raw(frames, fmt, ids=ids if tracked else None)
+
+
+def _read_json(path: Path) -> _Raw:
+    doc = _load_json(path)
+    if isinstance(doc, dict) and "instance_info" in doc:
+        return _read_mmpose_json(doc, path)
+    return _read_coco_json(doc, path)
 
 
 def _npz_array(z, key: str, path: Path) -> np.ndarray:
@@ -380,11 +444,11 @@ def read_keypoints(path: str | Path, fps: float | None = None, image_size: tuple
     elif not path.exists():
         raise KeypointError(path, "no such file or folder")
     elif path.suffix.lower() == ".json":
-        raw = _read_coco_json(path)
+        raw = _read_json(path)
     elif path.suffix.lower() == ".npz":
         raw = _read_npz(path)
     else:
-        raise KeypointError(path, "unsupported input; expected an OpenPose folder, a COCO .json or a .npz")
+        raise KeypointError(path, "unsupported input; expected an OpenPose folder, a COCO or MMPose .json or a .npz")
     width, height = image_size if image_size is not None else (raw.width, raw.height)
     if _normalised(raw.frames):
         if width is None or height is None:

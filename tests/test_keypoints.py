@@ -160,6 +160,60 @@ def test_coco17_json_list_and_annotations(tmp_path):
     assert read_keypoints(tmp_path / "a.json").data.shape == (2, 5, 17, 3)  # string ids: only listed images
 
 
+def _mmpose_instance(p: np.ndarray, t: int, **extra) -> dict:
+    return {"keypoints": p[t, :, :2].tolist(), "keypoint_scores": p[t, :, 2].tolist(), "bbox": [[0, 0, 9, 9]],
+            "bbox_score": 0.9, **extra}
+
+
+def test_mmpose_predictions_video_and_image(tmp_path):
+    a, b = person(8, -0.5, 0.0, "halpe26"), person(8, 0.5, 0.0, "halpe26")
+    info = [{"frame_id": t + 1, "instances": [] if t == 3 else [_mmpose_instance(p, t) for p in (b, a)]}
+            for t in range(8) if t != 4]                              # frame 4 left out, frame 3 empty
+    (tmp_path / "v.json").write_text(json.dumps({"meta_info": {"dataset_name": "halpe26"}, "instance_info": info}))
+    kp = read_keypoints(tmp_path / "v.json")
+    assert kp.format == "halpe26" and kp.data.shape == (2, 8, 26, 3)
+    assert (kp.data[:, 3:5] == 0).all()
+    xs = kp.data[:, 0, :, 0].mean(-1)
+    assert (xs - torch.tensor([b[0, :, 0].mean(), a[0, :, 0].mean()])).abs().max() < 1e-3
+    # Halpe-26 fills every canonical BODY_25 slot, the same values as BODY_25 keypoints would
+    ref = person(1, 0.5, 0.0, "body25")
+    assert torch.allclose(kp.canonical()[0, 0], torch.as_tensor(ref[0], dtype=torch.float32), atol=1e-3)
+    # one image: instance_info is the list of instances; COCO-17 models give 17 keypoints
+    c = person(1, 0.0, 0.0, "coco17")
+    (tmp_path / "i.json").write_text(json.dumps({"instance_info": [_mmpose_instance(c, 0)]}))
+    kp = read_keypoints(tmp_path / "i.json")
+    assert kp.format == "coco17" and torch.allclose(kp.data[0], torch.as_tensor(c, dtype=torch.float32))
+
+
+def test_mmpose_wholebody_reads_body_and_feet_and_track_ids(tmp_path):
+    h = person(3, 0.0, 0.0, "halpe26")
+    whole = np.zeros((3, 133, 3))
+    whole[:, :17] = h[:, :17]
+    whole[:, [17, 20, 18, 21, 19, 22]] = h[:, 20:26]              # WholeBody feet, in their own order
+    whole[:, 23:] = 7.0                                            # face and hands: not read
+    info = [{"frame_id": t, "instances": [_mmpose_instance(whole, t, track_id=5)]} for t in range(3)]
+    (tmp_path / "w.json").write_text(json.dumps({"instance_info": info}))
+    kp = read_keypoints(tmp_path / "w.json")
+    assert kp.format == "halpe26" and kp.data.shape == (1, 3, 26, 3)
+    assert torch.allclose(kp.data[0, :, 20:], torch.as_tensor(h[:, 20:], dtype=torch.float32))
+    assert (kp.data[0, :, 17:20] == 0).all()                      # no head, neck or hip in WholeBody
+
+
+def test_malformed_mmpose_inputs(tmp_path):
+    def err(doc) -> str:
+        (tmp_path / "m.json").write_text(json.dumps(doc))
+        with pytest.raises(KeypointError) as e:
+            read_keypoints(tmp_path / "m.json")
+        return str(e.value)
+    good = _mmpose_instance(person(1, 0.0, 0.0, "coco17"), 0)
+    assert "is not a list" in err({"instance_info": 3})
+    assert "14 keypoints" in err({"instance_info": [{**good, "keypoints": good["keypoints"][:14]}]})
+    bad = {**good, "keypoint_scores": good["keypoint_scores"][:-1]}
+    assert "frame 1" in (m := err({"instance_info": [{"frame_id": 0, "instances": [good]},
+                                                     {"frame_id": 1, "instances": [bad]}]})) and "(17,)" in m
+    assert "no person" in err({"instance_info": [{"frame_id": 0, "instances": []}]})
+
+
 def test_npz_single_and_multi_person(tmp_path):
     arr = person(7, 0.0, 0.01, "mediapipe33")
     np.savez(tmp_path / "one.npz", keypoints=arr, format="mediapipe33", fps=25.0, width=1920, height=1080)
