@@ -205,7 +205,7 @@ class MotionWindows:
 def load_clips(folder: str, fps: float) -> dict[str, tuple[Motion, Tensor | None]]:
     """Every .bvh below ``folder``, retargeted at ``fps``, with its marker residuals (None where the
     source skeleton's joints are not the known ones), by file stem (cached: training and validation
-    share one load). Files that fail to load are skipped (``seqprior.bvh`` warns)."""
+    share one load). Files that fail to load are skipped with a warning; none loaded is a DataError."""
     paths = sorted(Path(folder).rglob("*.bvh"))
     if not paths:
         raise DataError(f"{folder}: no .bvh files found (searched recursively)")
@@ -217,6 +217,8 @@ def load_clips(folder: str, fps: float) -> dict[str, tuple[Motion, Tensor | None
             warnings.warn(f"skipping {e}")
             continue
         clips[path.stem] = (motion, _residuals(motion, info))
+    if not clips:
+        raise DataError(f"{folder}: no .bvh file could be read ({len(paths)} tried; see the warnings)")
     return clips
 
 

@@ -1,4 +1,5 @@
 """The training CLIs: bad input exits 2 with one line and writes nothing; a tiny lifter run attaches."""
+import contextlib
 import json
 
 import pytest
@@ -21,6 +22,22 @@ def test_train_bad_input(argv, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("seqprior-train:")
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("cli", [train_cli, lifter_cli])
+def test_train_clis_refuse_a_file_as_out_and_a_folder_of_unreadable_bvh(cli, tmp_path, capsys):
+    args = ["--preset", "tiny"] if cli is train_cli else []
+    (tmp_path / "taken").write_text("not a folder")
+    (tmp_path / "bvh").mkdir()
+    (tmp_path / "bvh" / "broken.bvh").write_text("HIERARCHY\n")
+    cases = [(["--out", str(tmp_path / "taken")], "is a file"),
+             (["--out", str(tmp_path / "run"), "--bvh", str(tmp_path / "bvh"), "--steps", "1"], "no .bvh file could be read")]
+    for argv, words in cases:
+        with pytest.warns(UserWarning) if "--bvh" in argv else contextlib.nullcontext():
+            assert cli.main([*args, *argv]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err
+    assert (tmp_path / "taken").read_text() == "not a folder" and not (tmp_path / "run").exists()
 
 
 def test_lifter_cli_bad_input_and_tiny_run_attaches(tmp_path, capsys, tiny_checkpoint):

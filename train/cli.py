@@ -30,12 +30,10 @@ def main(argv=None) -> int:
     from seqprior.checkpoint import export_weights
     from seqprior.config import get_preset, load_config, with_overrides
     from seqprior.training import Trainer
+    from train import check_run_paths
     try:
         preset = load_config(args.config) if args.config else get_preset(args.preset or "small")
-        if args.init is not None and not args.init.is_file():
-            raise ValueError(f"{args.init}: --init checkpoint not found")
-        if args.bvh is not None and not args.bvh.is_dir():
-            raise ValueError(f"{args.bvh}: --bvh is not a folder")
+        check_run_paths(args.out, args.bvh, args.init)
         preset = with_overrides(preset, train={"steps": args.steps} if args.steps is not None else {},
                                 data={"bvh_dir": str(args.bvh.resolve())} if args.bvh else {})
         trainer = Trainer(preset, args.out, device=args.device, resume=args.resume, init=args.init)

@@ -28,16 +28,14 @@ def main(argv=None) -> int:
     from dataclasses import replace
     from seqprior.checkpoint import CheckpointError, load_checkpoint
     from seqprior.lifter_training import LifterRun, LifterTrainer, attach_lifter, load_lifter_run
+    from train import check_run_paths
     try:
         run = load_lifter_run(args.config) if args.config else LifterRun()
-        if args.bvh is not None and not args.bvh.is_dir():
-            raise ValueError(f"{args.bvh}: --bvh is not a folder")
+        check_run_paths(args.out, args.bvh, args.init)
         if args.attach is not None:
             load_checkpoint(args.attach)           # fail now, not after the training
         run = replace(run, train=replace(run.train, steps=args.steps if args.steps is not None else run.train.steps),
                       data=replace(run.data, bvh_dir=str(args.bvh.resolve())) if args.bvh else run.data)
-        if args.init is not None and not args.init.is_file():
-            raise ValueError(f"{args.init}: --init is not a file")
         trainer = LifterTrainer(run, args.out, resume=args.resume, init=args.init)
     except (ValueError, CheckpointError) as e:
         print(f"seqprior-train-lifter: {e}", file=sys.stderr)
