@@ -46,6 +46,15 @@ def training_times(n: int, power: float, generator: torch.Generator) -> Tensor:
     return 1 - (1 - torch.rand(n, generator=generator)) ** power
 
 
+def as_generator(seed: int | torch.Generator) -> torch.Generator:
+    """A seed (int) -> a new CPU generator seeded with it; a generator is used as it is (its state moves on)."""
+    if isinstance(seed, torch.Generator):
+        return seed
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed must be an int or a torch.Generator, got {type(seed).__name__}")
+    return torch.Generator().manual_seed(seed)
+
+
 def sample_times(steps: int, cfg: DiffusionConfig = DiffusionConfig()) -> Tensor:
     """Decreasing times (steps + 1,) from 1 to 0 for a sampler with ``steps`` denoiser calls."""
     if steps < 1:

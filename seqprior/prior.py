@@ -10,7 +10,7 @@ from torch import Tensor
 from .camera import Camera
 from .checkpoint import CheckpointError, load_checkpoint
 from .cleanup import close_seams, lock_feet, plant_feet
-from .diffusion import DiffusionConfig, ddim_sample, sample_times, with_inpainting
+from .diffusion import DiffusionConfig, as_generator, ddim_sample, sample_times, with_inpainting
 from .lifter import Lifter, load_lifter
 from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
@@ -106,13 +106,14 @@ class Prior:
         return out
 
     # -- the API --------------------------------------------------------------------------------------
-    def sample(self, frames: int = 120, n: int = 1, seed: int = 0, steps: int | None = None, fps: float = 30.0) -> Motion:
+    def sample(self, frames: int = 120, n: int = 1, seed: int | torch.Generator = 0, steps: int | None = None,
+               fps: float = 30.0) -> Motion:
         """n unconditional motions of ``frames`` frames at ``fps``, world frame with the ground at y = 0
         (made at the prior's own frame rate and resampled: it knows motion at the speed it learnt it)."""
         from .ground import estimate_ground, to_world
         if frames < 1 or n < 1:
             raise ValueError(f"sample: frames and n must be at least 1, got frames={frames}, n={n}")
-        g = torch.Generator().manual_seed(seed)
+        g = as_generator(seed)
         work = frames if same_rate(fps, self.fps) else len(source_positions(frames, fps, self.fps))
         zeros = torch.zeros(n, work, FEATURE_DIM)
         x = self._sequential(zeros, zeros.bool(), self._steps(steps), g)
@@ -120,13 +121,13 @@ class Prior:
         motion = plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
         return motion if same_rate(fps, self.fps) else resample_motion(motion, fps, frames)
 
-    def inpaint(self, motion: Motion, known: Tensor, seed: int = 0, steps: int | None = None) -> Motion:
+    def inpaint(self, motion: Motion, known: Tensor, seed: int | torch.Generator = 0, steps: int | None = None) -> Motion:
         """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
-        known: (T,) whole frames or (T, 22) joints, True = keep. Known values are kept exactly. A
+        known: (T,) whole frames or (T, 22) joints (a tensor or an array), True = keep. Known values are kept exactly. A
         motion at another frame rate than the prior's is inpainted at the prior's (each of those frames
         known as the nearest input frame is) and resampled back."""
         T = motion.frames
-        joints = known_to_joint_mask(known.bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
+        joints = known_to_joint_mask(torch.as_tensor(known).bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
         mask = feature_joint_mask(joints)                                                     # (B, T, D)
         x0 = motion.features().detach().cpu().float()
         if T > 1 and not same_rate(motion.fps, self.fps):
@@ -138,7 +139,7 @@ class Prior:
         shift = self._virtual_camera_shift(x0, mask)
         x = x0.clone()
         x[..., ROOT_POS] -= shift
-        y = self._sequential(x, mask, self._steps(steps), torch.Generator().manual_seed(seed))
+        y = self._sequential(x, mask, self._steps(steps), as_generator(seed))
         y[..., ROOT_POS] += shift
         y = torch.where(mask, x0, y)
         scales = motion.scales.cpu()
@@ -161,7 +162,8 @@ class Prior:
                              centre[:, 2] - VIRTUAL_CAMERA_DISTANCE], -1)
         return shift[:, None]
 
-    def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int = 0, **kw) -> Motion:
+    def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int | torch.Generator = 0,
+                    **kw) -> Motion:
         """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
         from .reconstruct import reconstruct
         return reconstruct(self, keypoints, camera, steps=steps, seed=seed, **kw)

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from .camera import Camera
 from .cleanup import plant_feet, unknown_runs
+from .diffusion import as_generator
 from .keypoint_formats import CANONICAL
 from .keypoints import resample_keypoints
 from .lifter import lift_mirrored
@@ -155,7 +156,7 @@ def target_distances(x: Tensor, targets) -> Tensor:
     return joint_target_errors(fk_features(x, torch.ones(x.shape[0], 4))[0], targets).flatten(1).sum(1)
 
 
-def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: ReconstructConfig,
+def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int | torch.Generator, cfg: ReconstructConfig,
                  targets=None) -> Tensor:
     """Windows of every track in one batch, denoised and blended. rays (P, T, 25, 3), vis (P, T, 25)
     -> features (P, T, D) in the gravity-view frame. Of ``cfg.hypotheses`` samples per window the one
@@ -169,7 +170,7 @@ def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int, cfg: R
     v = split_windows(vis, starts, W).repeat_interleave(H, 0)
     zeros = torch.zeros(r.shape[0], W, FEATURE_DIM)
     guide = _guidance(prior, r.to(prior.device), v.to(prior.device), cfg) if cfg.guidance_scale > 0 else None
-    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, torch.Generator().manual_seed(seed), guide).cpu()
+    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, as_generator(seed), guide).cpu()
     if H > 1:
         if targets is None:
             err = robust_ray_errors(y, r, v, torch.ones(y.shape[0], 4), cfg.guidance_sigma)
@@ -312,7 +313,7 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor, targets=targets)
 
 
-def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int = 0,
+def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int | torch.Generator = 0,
                 cfg: ReconstructConfig = ReconstructConfig()) -> Motion:
     """Keypoints (P tracks) -> Motion batch of P in the world frame (ground y = 0, camera at
     (0, camera_height, 0)), at the input's fps. ``steps`` None: ``cfg.steps``. Input at another frame

@@ -45,6 +45,24 @@ def test_api_refuses_empty_requests_and_zero_steps(tiny_checkpoint):
         prior.reconstruct(kp, cam, steps=0)
 
 
+def test_seed_or_generator_and_mask_as_array(tiny_checkpoint):
+    """A torch.Generator goes through the API in place of a seed (the same draws as that seed); a
+    float seed is refused; an inpainting mask may be a numpy array."""
+    import numpy as np
+    prior = Prior.load(tiny_checkpoint)
+    a = prior.sample(frames=20, seed=torch.Generator().manual_seed(4), steps=2)
+    assert torch.equal(a.features(), prior.sample(frames=20, seed=4, steps=2).features())
+    kp, cam = _keypoints(20)
+    x = prior.reconstruct(kp, cam, steps=2, seed=torch.Generator().manual_seed(2)).features()
+    assert torch.equal(x, prior.reconstruct(kp, cam, steps=2, seed=2).features())
+    with pytest.raises(ValueError, match="seed must be an int"):
+        prior.sample(frames=20, seed=1.5)
+    known = np.zeros(20, dtype=bool)
+    known[:4] = True
+    out = prior.inpaint(a, known, seed=torch.Generator().manual_seed(0), steps=2)
+    assert torch.allclose(out.joint_positions()[:4], a.joint_positions()[:4], atol=1e-4)
+
+
 def _keypoints(frames: int, persons: int = 1):
     motion = generate(persons, SyntheticConfig(frames=max(frames, 16)), torch.Generator().manual_seed(1))[0]
     motion = motion[:] if frames >= 16 else type(motion)(motion.root_pos[:, :frames], motion.rot[:, :frames],
