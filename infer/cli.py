@@ -3,6 +3,7 @@ Thin: parses flags and calls the library. Bad input: one line on stderr, exit 2,
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -52,8 +53,8 @@ def main(argv=None) -> int:
         if args.steps is not None and not 1 <= args.steps <= 1000:
             raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")
         pitch = None if args.pitch is None else parse_pitch(args.pitch)
-        if args.fps is not None and not args.fps > 0:
-            raise InputError(f"--fps must be positive, got {args.fps}")
+        if args.fps is not None and not (args.fps > 0 and math.isfinite(args.fps)):
+            raise InputError(f"--fps must be a positive number, got {args.fps}")
         kp = read_keypoints(args.input, fps=args.fps)
         camera, camera_note = resolve_camera(args.input, kp, args.image_size, args.focal, pitch)
         device = str(resolve_device(args.device))

@@ -52,6 +52,8 @@ def as_generator(seed: int | torch.Generator) -> torch.Generator:
         return seed
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an int or a torch.Generator, got {type(seed).__name__}")
+    if not -2**63 <= seed < 2**64:                                      # what torch's generator takes
+        raise ValueError(f"seed must be between -2**63 and 2**64 - 1, got {seed}")
     return torch.Generator().manual_seed(seed)
 
 

@@ -48,7 +48,8 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
-                                     "bad_preview", "bad_pitch", "bad_size", "out_is_folder", "mp4_no_writer"])
+                                     "bad_preview", "bad_pitch", "bad_size", "out_is_folder", "mp4_no_writer",
+                                     "fps_inf", "seed_too_big"])
 def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint, monkeypatch):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
@@ -68,6 +69,10 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         extra = ["--steps", "0"]
     elif problem == "bad_pitch":
         extra = ["--pitch", "down"]
+    elif problem == "fps_inf":
+        extra = ["--fps", "inf"]
+    elif problem == "seed_too_big":
+        extra = ["--seed", str(2**64)]
     elif problem == "bad_preview":
         extra = ["--preview", str(tmp_path / "preview.bmp")]
     elif problem == "bad_size":                    # the flag's own fault, not a missing camera.json
@@ -84,6 +89,8 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
     if problem == "bad_size":
         assert "--image-size must be positive" in err, err
+    if problem in ("fps_inf", "seed_too_big"):
+        assert ("--fps" if problem == "fps_inf" else "seed must be between") in err, err
     if problem == "out_is_folder":
         assert "is a folder" in err and out.is_dir() and not list(out.iterdir()), err
     else:
