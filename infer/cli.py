@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     try:
         check_output(args.output)
         if args.preview:
-            check_output(args.preview, PREVIEW_SUFFIXES)
+            check_output(args.preview, PREVIEW_SUFFIXES, "--preview")
             check_animation_writer(args.preview)
         if args.steps is not None and not 1 <= args.steps <= 1000:
             raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")

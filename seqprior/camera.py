@@ -33,8 +33,8 @@ class Camera:
         (focal = image diagonal in pixels, about 53 degrees diagonal)."""
         if width <= 0 or height <= 0:
             raise ValueError(f"image size must be positive, got {width}x{height}")
-        if focal is not None and not focal > 0:
-            raise ValueError(f"focal must be positive, got {focal}")
+        if focal is not None and not (focal > 0 and math.isfinite(focal)):
+            raise ValueError(f"focal must be a positive number, got {focal}")
         f = float(focal) if focal is not None else default_focal(width, height)
         return cls(int(width), int(height), f, width / 2.0, height / 2.0, float(pitch), float(roll))
 

@@ -68,10 +68,10 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     return camera, "level camera"
 
 
-def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES) -> None:
+def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES, what: str = "output") -> None:
     """Before any work: the output's kind and folder, so a bad name fails fast and writes nothing."""
     if path.suffix.lower() not in suffixes:
-        raise InputError(f"{path}: output must end in one of {', '.join(suffixes)}")
+        raise InputError(f"{path}: {what} must end in one of {', '.join(suffixes)}")
     if not path.parent.is_dir():
         raise InputError(f"{path}: output folder {path.parent} does not exist")
     if path.is_dir():

@@ -37,3 +37,6 @@ def test_default_focal_and_errors():
         Camera.from_image(0, 100)
     with pytest.raises(ValueError):
         Camera.from_image(100, 100, focal=-1)
+    for focal in (math.inf, math.nan):
+        with pytest.raises(ValueError, match="focal must be a positive number"):
+            Camera.from_image(100, 100, focal=focal)
