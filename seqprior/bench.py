@@ -37,6 +37,7 @@ FPS = 30.0
 FORMAT = "body25"
 LIMB_IDS = [JOINT_NAMES.index(n) for n in LIMB_JOINTS]
 SCENARIOS = ("clean", "legs_hidden", "missing_frames", "heavy_noise")
+METHODS = ("prior", "fit")
 DEFAULT_BVH = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "cmu"
 Method = Callable[[Keypoints, Camera], Motion]
 
@@ -356,7 +357,10 @@ def build_clips(args, gen: torch.Generator) -> list[Clip]:
         print(f"bench: no .bvh files in {args.bvh}", file=sys.stderr)
     if args.clips:
         wanted = args.clips.split(",")
-        files = [f for f in files if any(w in f.stem for w in wanted)]
+        chosen = [f for f in files if any(w in f.stem for w in wanted)]
+        if files and not chosen:
+            raise ValueError(f"--clips {args.clips!r} matches none of the {len(files)} clips in {args.bvh}")
+        files = chosen
     for f in files[:2] if args.quick else files:
         print(f"bench: loading {f.name}", flush=True)
         try:
@@ -376,7 +380,7 @@ def _synthetic_available() -> bool:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="seqprior-bench", description="seqprior benchmark: prior vs fit")
-    ap.add_argument("--bvh", default=str(DEFAULT_BVH), help="folder of BVH clips (default ../shared/data/cmu)")
+    ap.add_argument("--bvh", default=None, help="folder of BVH clips (default ../shared/data/cmu)")
     ap.add_argument("--clips", default="", help="comma-separated substrings of clip names to keep")
     ap.add_argument("--max-seconds", type=float, default=10.0, help="seconds per clip, from its middle")
     ap.add_argument("--fps", type=float, default=FPS, help="frame rate the clips are made at (default 30)")
@@ -388,16 +392,29 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--keypoints", choices=("markers", "joints"), default="markers",
                     help="where the 2D keypoints sit on the body: our detector-like markers (hips above and "
                          "outside the hip joints), or the hips, neck, heels and toes on their joints")
-    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma-separated, of {', '.join(SCENARIOS)}")
     ap.add_argument("--methods", default="prior,fit", help="which of prior, fit to run")
     ap.add_argument("--steps-list", default="10,50", help="extra prior step counts")
-    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--checkpoint", default=None, help="prior checkpoint (default: the shipped one)")
     ap.add_argument("--scaling", default="10,40,160", help="clip lengths (s) of the scaling run; '' to skip")
     ap.add_argument("--out", default="bench_out")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--quick", action="store_true", help="smoke test: 2 clips, clean only, no scaling")
     args = ap.parse_args(argv)
+    if args.bvh is not None and not Path(args.bvh).is_dir():
+        ap.error(f"--bvh {args.bvh}: not a folder")
+    args.bvh = args.bvh or str(DEFAULT_BVH)
+    if args.checkpoint is not None and not Path(args.checkpoint).is_file():
+        ap.error(f"--checkpoint {args.checkpoint}: no such file")
+    for flag, given, known in (("--scenarios", args.scenarios, SCENARIOS), ("--methods", args.methods, METHODS)):
+        unknown = [s for s in given.split(",") if s and s not in known]
+        if unknown:
+            ap.error(f"{flag}: unknown {', '.join(unknown)} (known: {', '.join(known)})")
+    if not args.max_seconds > 0:
+        ap.error(f"--max-seconds must be positive, got {args.max_seconds}")
+    if args.threads is not None and args.threads < 1:
+        ap.error(f"--threads must be at least 1, got {args.threads}")
     if not args.fps > 0:
         ap.error(f"--fps must be positive, got {args.fps}")
     if not 0 < args.camera_height[0] <= args.camera_height[1]:
@@ -427,9 +444,14 @@ def main(argv: list[str] | None = None) -> int:
     if "fit" in wanted:
         methods["fit"] = fit_method()
     methods = {name: seeing_pitch(m, args.pitch) for name, m in methods.items()}
-    clips = build_clips(args, gen)
+    try:
+        clips = build_clips(args, gen)
+    except ValueError as e:
+        print(f"seqprior-bench: error: {e}", file=sys.stderr)
+        return 2
     if not clips or not methods:
-        print("bench: nothing to run (no clips or no methods)", file=sys.stderr)
+        print(f"seqprior-bench: error: nothing to run: no {'clips (see above)' if not clips else 'methods'}",
+              file=sys.stderr)
         return 2
     scenarios = [s for s in args.scenarios.split(",") if s]
     holdout = checkpoint_holdout(args.checkpoint)   # split by what the prior trained on, for every method

@@ -138,9 +138,22 @@ def test_evaluate_case_scores_a_perfect_method():
     assert bench.evaluate_case(lambda kp, c: broken, case)["failed_frames"] == 1
 
 
-@pytest.mark.parametrize("argv", [["--steps-list", "0,5"], ["--steps-list", "x"], ["--fps", "0"]])
+@pytest.mark.parametrize("argv", [["--steps-list", "0,5"], ["--steps-list", "x"], ["--fps", "0"],
+                                  ["--bvh", "no/such/dir"], ["--checkpoint", "no/such.pt"], ["--scenarios", "clean,rain"],
+                                  ["--methods", "prior,magic"], ["--max-seconds", "0"], ["--threads", "0"]])
 def test_bench_refuses_bad_arguments(argv, capsys):
     from seqprior import bench
     with pytest.raises(SystemExit) as e:
         bench.parse_args(argv)
     assert e.value.code == 2 and "error:" in capsys.readouterr().err
+
+
+def test_bench_clips_matching_nothing_exit_2_before_any_work(tmp_path, capsys):
+    from seqprior import bench
+    folder = tmp_path / "bvh"
+    folder.mkdir()
+    (folder / "walk.bvh").write_text("HIERARCHY\n")
+    assert bench.main(["--bvh", str(folder), "--clips", "run", "--methods", "fit", "--synthetic", "0",
+                       "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--clips 'run' matches none of the 1 clips" in err and not (tmp_path / "out").exists()
