@@ -426,7 +426,7 @@ def _stack_tracks(tracks: list[dict[int, np.ndarray]], T: int, K: int, cfg: Trac
 # entry points
 
 def _normalised(frames: list[np.ndarray]) -> bool:
-    """All visible coordinates within [0, 1]: normalised image coordinates, not pixels."""
+    """All visible coordinates within [-1, 1]: normalised image coordinates, not pixels."""
     vis = [f[_visible(f)][:, :2] for f in frames if len(f)]
     vis = np.concatenate(vis) if vis else np.zeros((0, 2))
     return len(vis) > 0 and bool((np.abs(vis) <= 1.0).all())
@@ -454,9 +454,11 @@ def read_keypoints(path: str | Path, fps: float | None = None, image_size: tuple
         if width is None or height is None:
             raise KeypointError(path, "coordinates are normalised to [0, 1] but the image size is unknown "
                                       "(add camera.json with width and height, or pass the image size)")
+        # [0, 1] (OpenPose --keypoint_scale 3, MediaPipe), or [-1, 1] (--keypoint_scale 4) where any is negative
+        signed = any(bool((f[_visible(f)][:, :2] < 0).any()) for f in raw.frames if len(f))
         for f in raw.frames:
-            f[..., 0] *= width * _visible(f)
-            f[..., 1] *= height * _visible(f)
+            uv = (f[..., :2] + 1.0) / 2.0 if signed else f[..., :2]
+            f[..., :2] = uv * np.array([width, height]) * _visible(f)[..., None]
     K = load_format(raw.format).num_keypoints
     tracks = _tracks_from_ids(raw.frames, raw.ids) if raw.ids is not None else track_people(raw.frames, track)
     if not tracks:

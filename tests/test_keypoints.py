@@ -134,6 +134,13 @@ def test_normalised_coordinates(tmp_path):
     (tmp_path / "n" / "camera.json").write_text('{"width": 1920, "height": 1080, "focal": 1500}')
     kp = read_keypoints(tmp_path / "n")
     assert torch.allclose(kp.data[0], torch.as_tensor(arr), atol=1e-2) and kp.width == 1920
+    signed = arr.copy()                                    # OpenPose --keypoint_scale 4: [-1, 1]
+    signed[..., 0] = signed[..., 0] / 1920 * 2 - 1
+    signed[..., 1] = signed[..., 1] / 1080 * 2 - 1
+    write_frames(tmp_path / "s", [[f.reshape(-1).tolist()] for f in signed])
+    assert (signed[..., :2] < 0).any()
+    assert torch.allclose(read_keypoints(tmp_path / "s", image_size=(1920, 1080)).data[0],
+                          torch.as_tensor(arr), atol=1e-2)
 
 
 def test_confidence_clamped_and_low_confidence_missing(tmp_path):
