@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         device = str(resolve_device(args.device))
         motion = run_method(args.method, kp, camera, args.steps, args.seed,
                             str(args.checkpoint) if args.checkpoint else None, device)
-        write_output(args.output, motion, camera)
+        write_output(args.output, motion, camera, kp.present())
         if args.preview:
             write_preview(args.preview, motion, kp, camera)
     except (InputError, KeypointError, CheckpointError, ValueError) as e:

@@ -114,18 +114,22 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
-def write_output(path: Path, motion: Motion, camera: Camera) -> None:
-    """.usd(a|c): the USD contract; .npz: joints (P, T, 22, 3), names, fps; .json: the same as lists."""
+def write_output(path: Path, motion: Motion, camera: Camera, present: torch.Tensor | None = None) -> None:
+    """.usd(a|c): the USD contract (a person invisible where ``present`` (P, T) is False); .npz: joints
+    (P, T, 22, 3), names, fps, present (P, T); .json: the same as lists."""
     from .skeleton import JOINT_NAMES
     suffix = path.suffix.lower()
+    present = torch.ones(motion.batch, motion.frames, dtype=torch.bool) if present is None else present.bool()
     if suffix in (".usda", ".usd", ".usdc"):
-        motion.save_usd(path, camera=camera)
+        motion.save_usd(path, camera=camera, present=present.cpu().numpy())
         return
     joints = motion.fk()[0].detach().cpu().numpy().astype(np.float32)
     if suffix == ".npz":
-        _atomic(path, lambda p: np.savez_compressed(p, joints=joints, names=np.array(JOINT_NAMES), fps=motion.fps))
+        _atomic(path, lambda p: np.savez_compressed(p, joints=joints, names=np.array(JOINT_NAMES), fps=motion.fps,
+                                                    present=present.cpu().numpy()))
     else:
-        doc = {"fps": motion.fps, "names": list(JOINT_NAMES), "joints": joints.round(5).tolist()}
+        doc = {"fps": motion.fps, "names": list(JOINT_NAMES), "joints": joints.round(5).tolist(),
+               "present": present.cpu().tolist()}
         _atomic(path, lambda p: p.write_text(json.dumps(doc)))
 
 

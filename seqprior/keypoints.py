@@ -58,6 +58,12 @@ class Keypoints:
     def frames(self) -> int:
         return self.data.shape[1]
 
+    def present(self) -> Tensor:
+        """(P, T) bool: each track's frames from its first detection to its last (frames without
+        detection inside that span count as present: the person is there, only unseen)."""
+        seen = (self.data[..., 2] > 0).any(-1)                                   # (P, T)
+        return (seen.cummax(1).values & seen.flip(1).cummax(1).values.flip(1))
+
     def canonical(self) -> Tensor:
         """(P, T, 25, 3) in canonical BODY_25 slots, confidence 0 in slots the format lacks."""
         return to_canonical(self.data, load_format(self.format))

@@ -109,10 +109,11 @@ class Motion:
         return replace(self, root_pos=self.root_pos.detach(), rot=self.rot.detach(),
                        contacts=self.contacts.detach(), scales=self.scales.detach())
 
-    def save_usd(self, path, camera=None, names=None) -> None:
-        """Write every motion of the batch as one person (SkelRoot) of a USD stage."""
+    def save_usd(self, path, camera=None, names=None, present=None) -> None:
+        """Write every motion of the batch as one person (SkelRoot) of a USD stage; present (B, T) bool
+        (e.g. ``Keypoints.present()``): each person invisible where False."""
         from .usd_export import write_usd
-        write_usd(path, self, camera=camera, names=names)
+        write_usd(path, self, camera=camera, names=names, present=present)
 
 
 MIN_DEPTH = 0.1  # m: the root is kept in front of the camera in the model's space

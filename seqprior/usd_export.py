@@ -58,8 +58,10 @@ def joint_paths(names=SKELETON.names, parents=PARENTS) -> list[str]:
 
 
 def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] | None = None,
-                stage: Usd.Stage | None = None) -> Usd.Stage:
-    """Author the whole scene on ``stage`` (a new in-memory stage by default) and return it."""
+                stage: Usd.Stage | None = None, present=None) -> Usd.Stage:
+    """Author the whole scene on ``stage`` (a new in-memory stage by default) and return it.
+    present (B, T) bool or None: a person is invisible where False (before a track's first detection
+    and after its last: the motion there only holds its pose)."""
     B, T = motion.batch, motion.frames
     names = names or [f"Person_{b}" for b in range(B)]
     if len(set(names)) != B or not all(Sdf.Path.IsValidIdentifier(n) for n in names) or "Camera" in names:
@@ -92,10 +94,22 @@ def build_stage(motion: Motion, camera: Camera | None = None, names: list[str] |
                           local_offsets)
         head_len = SKELETON.head_top * float(m.scales[b, 0] * m.scales[b, group])
         _define_body(stage, skel, f"{root_path}/Body", rest[b], (head, head_len), b)
+        if present is not None:
+            _author_visibility(stage.GetPrimAtPath(root_path), np.asarray(present[b], dtype=bool))
     if camera is not None:
         height = motion.camera_height if motion.camera_height is not None else 0.0
         _define_camera(stage, "/World/Camera", camera, np.array([0.0, float(height), 0.0]))
     return stage
+
+
+def _author_visibility(prim: Usd.Prim, present: np.ndarray) -> None:
+    """Visibility samples (held between them) where ``present`` (T,) changes; nothing if always present."""
+    if present.all():
+        return
+    attr = UsdGeom.Imageable(prim).CreateVisibilityAttr()
+    for t in range(len(present)):
+        if t == 0 or present[t] != present[t - 1]:
+            attr.Set(UsdGeom.Tokens.inherited if present[t] else UsdGeom.Tokens.invisible, float(t))
 
 
 def bone_frames(offsets: np.ndarray, parents=PARENTS) -> np.ndarray:
@@ -240,8 +254,10 @@ def _define_camera(stage: Usd.Stage, path: str, camera: Camera, position: np.nda
     cam.AddTransformOp().Set(Gf.Matrix4d(usd_matrix(R, position).tolist()))
 
 
-def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[str] | None = None) -> None:
-    """Write ``motion`` (every batch entry one person) to ``path`` (.usda text, .usdc/.usd binary).
+def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[str] | None = None,
+              present=None) -> None:
+    """Write ``motion`` (every batch entry one person) to ``path`` (.usda text, .usdc/.usd binary);
+    ``present`` (B, T) as ``build_stage``.
     Atomic: written to a temporary file in the same folder, then renamed; nothing left on failure."""
     path = Path(path)
     if path.suffix.lower() not in USD_EXTENSIONS:
@@ -250,7 +266,7 @@ def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[st
         raise USDExportError(f"{path}: output folder {path.parent} does not exist")
     tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")  # same folder: atomic rename
     try:
-        stage = build_stage(motion, camera, names)
+        stage = build_stage(motion, camera, names, present=present)
         if not stage.GetRootLayer().Export(str(tmp)):
             raise USDExportError(f"{path}: USD could not write the file")
         os.replace(tmp, path)

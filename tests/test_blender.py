@@ -28,7 +28,9 @@ P, T = 2, 8
 @pytest.fixture(scope="module", params=[".usda", ".usdc"])
 def imported(request, tmp_path_factory):
     """Two people in random poses and proportions, a pitched and rolled off-centre camera, written to
-    text or binary USD and read back by Blender: (motion, camera, points, Blender's dump)."""
+    text or binary USD and read back by Blender: (motion, camera, points, Blender's dump). Person 1 is
+    not present in the first 3 frames (invisible there, as the CLI writes a track that starts late):
+    Blender does not read animated visibility, but must still import that person whole."""
     g = torch.Generator().manual_seed(0)
     rot = axis_angle_to_matrix(0.6 * torch.randn(P, T, 22, 3, generator=g))
     root = torch.tensor([0.0, 1.0, 4.0]) + 0.3 * torch.randn(P, T, 3, generator=g)
@@ -36,7 +38,9 @@ def imported(request, tmp_path_factory):
     camera = Camera(640, 480, focal=500.0, cx=300.0, cy=250.0, pitch=0.2, roll=0.1)
     d = tmp_path_factory.mktemp("blender")
     out = d / f"out{request.param}"
-    ue.write_usd(out, motion, camera)
+    present = np.ones((P, T), dtype=bool)
+    present[1, :3] = False
+    ue.write_usd(out, motion, camera, present=present)
     points = [[0.4, 1.2, 3.0], [-1.0, 0.8, 5.0], [0.2, 0.3, 2.0]]
     (d / "points.json").write_text(json.dumps({"points": points, "width": camera.width, "height": camera.height}))
     helper = Path(__file__).with_name("blender_import.py")

@@ -32,6 +32,7 @@ def test_usd_and_npz_outputs_agree(openpose_dir, tmp_path, tiny_checkpoint):
     assert [n.split("/")[-1] for n in read_usd_joint_names(usd)] == list(JOINT_NAMES)
     saved = np.load(npz)
     assert np.allclose(saved["joints"], joints, atol=1e-4)          # same seed: same motion
+    assert saved["present"].shape == (1, 20) and saved["present"].all()   # empty frames inside the track
     from pxr import Usd, UsdGeom
     stage = Usd.Stage.Open(str(usd))
     assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0

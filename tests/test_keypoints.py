@@ -280,6 +280,14 @@ def _error(path, **kw) -> str:
     return msg
 
 
+def test_present_spans_first_to_last_detection():
+    data = torch.zeros(2, 6, 25, 3)
+    data[0, :, 0, 2] = 0.9
+    data[1, [2, 4], 3, 2] = 0.9                                  # seen at 2 and 4: present 2..4
+    got = Keypoints(data, "body25").present()
+    assert got.tolist() == [[True] * 6, [False, False, True, True, True, False]]
+
+
 def test_malformed_openpose_inputs(tmp_path):
     good = person(3, 0.0, 0.0)[0].reshape(-1).tolist()
     assert "no such file" in _error(tmp_path / "nope")

@@ -194,3 +194,17 @@ def test_bad_arguments(tmp_path, motion):
     with pytest.raises(ue.USDExportError, match="prim names"):
         ue.write_usd(tmp_path / "out.usda", motion, names=["a", "a"])
     assert not list(tmp_path.iterdir())
+
+
+def test_person_invisible_where_not_present(motion):
+    """``present`` hides a person (root, skeleton and mesh) outside its track; poses stay authored."""
+    present = np.ones((B, T), dtype=bool)
+    present[1, :3] = present[1, -2:] = False
+    stage = ue.build_stage(motion, present=present)
+    roots = [UsdGeom.Imageable(stage.GetPrimAtPath(f"/World/Person_{b}")) for b in range(B)]
+    assert not roots[0].GetVisibilityAttr().HasAuthoredValue()          # always present: nothing authored
+    body = UsdGeom.Imageable(stage.GetPrimAtPath("/World/Person_1/Body"))
+    for t in range(T):
+        want = UsdGeom.Tokens.inherited if present[1, t] else UsdGeom.Tokens.invisible
+        assert roots[1].ComputeVisibility(t) == want and body.ComputeVisibility(t) == want
+    np.testing.assert_allclose(ue.read_usd_joints(stage), motion.fk()[0].numpy(), atol=1e-4)
