@@ -139,6 +139,7 @@ def write_preview(path: Path, motion: Motion, kp: Keypoints, camera: Camera) -> 
     pos = motion.fk()[0].detach()                                              # (P, T, J, 3) world
     pos = pos - torch.tensor([0.0, motion.camera_height or 0.0, 0.0])         # back to the camera's frame
     uv, _ = camera.project(pos)                                                # (P, T, J, 2)
+    uv = uv.masked_fill(~kp.present()[..., None, None], float("nan"))         # outside its track: not drawn
     T, J = uv.shape[1:3]
     # all persons in one picture: stack them as one skeleton of P * J joints
     parents = [p + J * i if p >= 0 else -1 for i in range(motion.batch) for p in PARENTS]
