@@ -290,6 +290,8 @@ def _read_json(path: Path) -> _Raw:
     doc = _load_json(path)
     if isinstance(doc, dict) and "instance_info" in doc:
         return _read_mmpose_json(doc, path)
+    if isinstance(doc, dict) and "people" in doc:
+        raise KeypointError(path, "one OpenPose frame file: pass the folder that holds the clip's frames")
     return _read_coco_json(doc, path)
 
 

@@ -313,6 +313,8 @@ def test_malformed_openpose_inputs(tmp_path):
     write_frames(tmp_path / "cam", [[good]])
     (tmp_path / "cam" / "camera.json").write_text('{"width": -3, "height": 1080}')
     assert "camera.json" in (m := _error(tmp_path / "cam")) and "width" in m
+    one = sorted((tmp_path / "count").glob("*_keypoints.json"))[0]
+    assert "pass the folder" in _error(one)
     (tmp_path / "x.txt").write_text("hi")
     assert "x.txt" in _error(tmp_path / "x.txt")
 
