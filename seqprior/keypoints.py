@@ -176,14 +176,16 @@ def _read_openpose_folder(folder: Path) -> _Raw:
     files = sorted(folder.glob("*_keypoints.json"), key=lambda p: natural_key(p.name))
     if not files:
         raise KeypointError(folder, "no OpenPose *_keypoints.json files in the folder")
-    flats, fmt = [], None
+    flats, ids, fmt = [], [], None
     for f in files:
         doc = _load_json(f)
         people = doc.get("people") if isinstance(doc, dict) else None
         if not isinstance(people, list):
             raise KeypointError(f, "no 'people' list (not an OpenPose keypoint file)")
+        # OpenPose writes [] when the body model was off
+        people = [p for p in people if not (isinstance(p, dict) and p.get("pose_keypoints_2d") == [])]
         flat = [p.get("pose_keypoints_2d") if isinstance(p, dict) else None for p in people]
-        flat = [v for v in flat if v != []]  # OpenPose writes [] when the body model was off
+        ids.append([_openpose_id(p) for p in people])
         for v in flat:
             n = len(v) if isinstance(v, list) else None
             if n not in OPENPOSE_LENGTHS:
@@ -196,7 +198,16 @@ def _read_openpose_folder(folder: Path) -> _Raw:
     K = load_format(fmt).num_keypoints
     frames = [_as_people(flat, K, f) for flat, f in zip(flats, files)]
     cam = read_camera_json(folder) or {}
-    return _Raw(frames, fmt, fps=cam.get("fps"), width=cam.get("width"), height=cam.get("height"))
+    tracked = any(ids) and all(i is not None for ds in ids for i in ds)          # OpenPose --tracking
+    return _Raw(frames, fmt, ids=ids if tracked else None, fps=cam.get("fps"), width=cam.get("width"),
+                height=cam.get("height"))
+
+
+def _openpose_id(person) -> int | None:
+    """OpenPose's ``person_id`` ([id] or id; -1 without --tracking) -> the id, or None where untracked."""
+    v = person.get("person_id") if isinstance(person, dict) else None
+    v = v[0] if isinstance(v, list) and len(v) == 1 else v
+    return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
 
 
 def _frame_order(ids: list) -> tuple[list, bool]:

@@ -288,6 +288,19 @@ def test_present_spans_first_to_last_detection():
     assert got.tolist() == [[True] * 6, [False, False, True, True, True, False]]
 
 
+def test_openpose_person_ids_are_the_tracks(tmp_path):
+    """OpenPose --tracking writes person_id: the tracks follow it, even where people swap places."""
+    left, right = person(12, -0.5, 0.0), person(12, 0.5, 0.0)
+    a = np.concatenate([left[:6], right[6:]])                # a and b swap sides at frame 6
+    b = np.concatenate([right[:6], left[6:]])
+    (tmp_path / "t").mkdir()
+    for t in range(12):
+        people = [{"person_id": [i], "pose_keypoints_2d": p[t].reshape(-1).tolist()} for i, p in ((7, a), (3, b))]
+        (tmp_path / "t" / f"f{t}_keypoints.json").write_text(json.dumps({"people": people[::1 - 2 * (t % 2)]}))
+    kp = read_keypoints(tmp_path / "t").data
+    assert kp.shape[0] == 2 and torch.allclose(kp[0], torch.as_tensor(a, dtype=torch.float32), atol=1e-3)
+
+
 def test_malformed_openpose_inputs(tmp_path):
     good = person(3, 0.0, 0.0)[0].reshape(-1).tolist()
     assert "no such file" in _error(tmp_path / "nope")
