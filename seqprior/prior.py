@@ -121,13 +121,15 @@ class Prior:
         motion = plant_feet(lock_feet(to_world(motion, estimate_ground(motion.fk()[0], motion.contacts))))
         return motion if same_rate(fps, self.fps) else resample_motion(motion, fps, frames)
 
-    def inpaint(self, motion: Motion, known: Tensor, seed: int | torch.Generator = 0, steps: int | None = None) -> Motion:
+    def inpaint(self, motion: Motion, known: Tensor, seed: int | torch.Generator = 0,
+                steps: int | None = None) -> Motion:
         """Fill what ``known`` leaves unknown. motion: world frame (ground y = 0), batch 1;
-        known: (T,) whole frames or (T, 22) joints (a tensor or an array), True = keep. Known values are kept exactly. A
-        motion at another frame rate than the prior's is inpainted at the prior's (each of those frames
-        known as the nearest input frame is) and resampled back."""
+        known: (T,) whole frames or (T, 22) joints (a tensor or an array), True = keep. Known values are
+        kept exactly. A motion at another frame rate than the prior's is inpainted at the prior's (each
+        of those frames known as the nearest input frame is) and resampled back."""
         T = motion.frames
-        joints = known_to_joint_mask(torch.as_tensor(known).bool().cpu(), T)[None].expand(motion.batch, -1, -1)   # (B, T, J)
+        known = torch.as_tensor(known).bool().cpu()
+        joints = known_to_joint_mask(known, T)[None].expand(motion.batch, -1, -1)            # (B, T, J)
         mask = feature_joint_mask(joints)                                                     # (B, T, D)
         x0 = motion.features().detach().cpu().float()
         if T > 1 and not same_rate(motion.fps, self.fps):

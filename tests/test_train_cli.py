@@ -31,7 +31,8 @@ def test_train_clis_refuse_a_file_as_out_and_a_folder_of_unreadable_bvh(cli, tmp
     (tmp_path / "bvh").mkdir()
     (tmp_path / "bvh" / "broken.bvh").write_text("HIERARCHY\n")
     cases = [(["--out", str(tmp_path / "taken")], "is a file"),
-             (["--out", str(tmp_path / "run"), "--bvh", str(tmp_path / "bvh"), "--steps", "1"], "no .bvh file could be read")]
+             (["--out", str(tmp_path / "run"), "--bvh", str(tmp_path / "bvh"), "--steps", "1"],
+              "no .bvh file could be read")]
     for argv, words in cases:
         with pytest.warns(UserWarning) if "--bvh" in argv else contextlib.nullcontext():
             assert cli.main([*args, *argv]) == 2
