@@ -38,13 +38,29 @@ def parse_pitch(text: str) -> float | str:
     return value
 
 
+OUTSIDE_MARGIN = 0.1     # keypoints this far (of the image's size) past its edges count as outside it
+OUTSIDE_SHARE = 0.05     # more than this share of the keypoints outside: the image size is likely wrong
+
+
+def outside_image_note(kp: Keypoints, width: int, height: int) -> str:
+    """"" or a warning that many visible keypoints lie outside the image (a wrong or swapped size moves
+    the principal point and the rays with it)."""
+    pts = kp.data[kp.data[..., 2] > 0][:, :2]                                  # (N, 2) pixels
+    size = torch.tensor([float(width), float(height)])
+    out = ((pts < -OUTSIDE_MARGIN * size) | (pts > (1 + OUTSIDE_MARGIN) * size)).any(-1)
+    if len(pts) == 0 or out.float().mean() <= OUTSIDE_SHARE:
+        return ""
+    return (f"; warning: {100 * out.float().mean():.0f} % of the keypoints lie outside the {width}x{height} "
+            "image: is the image size right?")
+
+
 def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
                    pitch: float | str | None = None) -> tuple[Camera, str]:
     """Flags override camera.json (inside an INPUT folder), which overrides sizes stored in the input.
     ``pitch`` in degrees, "auto" (``camera_pitch.estimate_pitch``, level where the 2D does not tell it),
     or None: camera.json's "pitch" if it has one, else level (the contract's default; a pitch the feet
-    show clearly is then only named in the note). Returns the camera and a note on its pitch."""
-    from .camera_pitch import with_estimated_pitch
+    show clearly is then only named in the note). Returns the camera and a note on its pitch (and on
+    keypoints outside the image)."""
     if image_size is not None and min(image_size) <= 0:    # given, not unknown (0 read as "not given" below)
         raise InputError(f"--image-size must be positive, got {image_size[0]} {image_size[1]}")
     cam = read_camera_json(input_path) if input_path.is_dir() else None
@@ -56,7 +72,14 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     given = cam.get("pitch") if pitch is None else pitch
     fixed = given not in (None, "auto")
     camera = Camera.from_image(int(width), int(height), f, pitch=math.radians(given) if fixed else 0.0)
-    if fixed:
+    camera, note = _pitched(kp, camera, given)
+    return camera, note + outside_image_note(kp, camera.width, camera.height)
+
+
+def _pitched(kp: Keypoints, camera: Camera, given: float | str | None) -> tuple[Camera, str]:
+    """The camera with the pitch ``given`` (degrees, "auto" or None: see ``resolve_camera``) and a note."""
+    from .camera_pitch import with_estimated_pitch
+    if given not in (None, "auto"):
         return camera, f"pitch {float(given):.1f} deg"
     auto, est = with_estimated_pitch(kp, camera)
     if given == "auto":

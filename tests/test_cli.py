@@ -3,6 +3,7 @@ input (one line, exit 2, no output file)."""
 import json
 
 import numpy as np
+import torch
 import pytest
 
 from infer.cli import main
@@ -149,3 +150,17 @@ def test_help_states_the_reconstruction_default_steps(capsys):
     with pytest.raises(SystemExit):
         parse_args(["--help"])                            # the CLI writes the default out, not imported
     assert f"(default: {ReconstructConfig().steps}, ReconstructConfig.steps)" in " ".join(capsys.readouterr().out.split())
+
+
+def test_keypoints_outside_the_image_are_named_in_the_note():
+    from seqprior.inference import outside_image_note
+    from seqprior.keypoints import Keypoints
+    data = torch.zeros(1, 4, 25, 3)
+    data[..., 2] = 0.9
+    data[..., 0], data[..., 1] = 1500.0, 500.0             # inside 1920 x 1080
+    kp = Keypoints(data, "body25", 30.0)
+    assert outside_image_note(kp, 1920, 1080) == ""
+    note = outside_image_note(kp, 1080, 1920)              # width and height swapped
+    assert "100 % of the keypoints lie outside the 1080x1920 image" in note
+    data[0, 0, 0, :2] = 5000.0                             # one stray keypoint of 100: not worth a word
+    assert outside_image_note(kp, 1920, 1080) == ""
