@@ -25,6 +25,7 @@ from .keypoint_formats import FORMATS, load_format, to_canonical
 from .motion import source_positions
 
 MIN_CONFIDENCE = 0.05          # below this a keypoint counts as missing
+MIN_FPS = 1.0                  # slower input is refused when resampled (30 / fps times as many frames)
 OPENPOSE_LENGTHS = {75: "body25", 54: "coco18"}
 COCO_LENGTH = 51
 # MMPose predictions by keypoints per instance: (format, per keypoint of the format the index it is
@@ -79,6 +80,9 @@ def resample_keypoints(kp: Keypoints, fps: float) -> Keypoints:
     taken to be at ``fps`` already."""
     P, T, K, _ = kp.data.shape
     src = float(kp.fps or fps)
+    if min(src, fps) < MIN_FPS:       # at 0.01 fps a 4 s clip of 120 frames would become 360 000 frames at 30
+        raise KeypointError(kp.source or "keypoints", f"frame rate {min(src, fps):g} fps is below {MIN_FPS:g} fps: "
+                            "there is no motion to follow")
     pos = source_positions(T, src, fps)                                          # (N,) in input frames
     width = max(1.0, src / fps)                                                  # input frames per output frame
     reach = math.ceil(width)

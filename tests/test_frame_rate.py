@@ -62,6 +62,14 @@ def test_cubic_upsampling_keeps_linear_motion_and_has_no_acceleration_spikes():
     assert (acc(cubic[0, :, 0]) - truth).abs().mean() < 0.2 * (acc(linear[0, :, 0]) - truth).abs().mean()
 
 
+def test_keypoint_resampling_refuses_rates_below_one_fps():
+    """0.01 fps would turn 120 frames into 360 000 at 30: refused, not attempted."""
+    import pytest
+    kp = Keypoints(torch.zeros(1, 120, 25, 3), "body25", 0.01, 100, 100)
+    with pytest.raises(ValueError, match="below 1 fps"):
+        resample_keypoints(kp, 30.0)
+
+
 def test_keypoint_resampling_interpolates_seen_and_never_bridges_a_gap():
     data = torch.zeros(1, 3, 2, 3)
     data[0, :, 0] = torch.tensor([[10.0, 20.0, 0.8], [12.0, 22.0, 0.6], [14.0, 24.0, 0.8]])
