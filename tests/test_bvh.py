@@ -185,3 +185,48 @@ def test_solve_rotations_recovers_a_pose_with_or_without_its_root_rotation():
     for root_rot in (glob[:, 0], None):                     # None: the root is aimed through hips and spine
         _, got = solve_rotations(pos, root_rot, root, rest, offsets)
         assert torch.allclose(got, pos, atol=1e-9)
+
+
+# our joints under Mixamo's / LAFAN1's names: the same topology (Mixamo's three spine joints for ours)
+RIG_NAMES = {"pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "spine1": "Spine",
+             "left_knee": "LeftLeg", "right_knee": "RightLeg", "spine2": "Spine1", "left_ankle": "LeftFoot",
+             "right_ankle": "RightFoot", "spine3": "Spine2", "left_foot": "LeftToeBase",
+             "right_foot": "RightToeBase", "neck": "Neck", "left_collar": "LeftShoulder",
+             "right_collar": "RightShoulder", "head": "Head", "left_shoulder": "LeftArm",
+             "right_shoulder": "RightArm", "left_elbow": "LeftForeArm", "right_elbow": "RightForeArm",
+             "left_wrist": "LeftHand", "right_wrist": "RightHand"}
+
+
+def _rig_bvh(path, names: dict, frames: int = 20, prefix: str = "") -> None:
+    """A BVH of our rest skeleton (in cm) under other joint names, random joint angles up to 25 deg."""
+    from seqprior.skeleton import JOINT_NAMES, PARENTS, rest_joints
+    rest = rest_joints().double().numpy() * 100.0
+    kids = {j: [c for c, p in enumerate(PARENTS) if p == j] for j in range(22)}
+
+    def block(j: int, depth: int) -> list[str]:
+        pad, off = "\t" * depth, rest[j] - (rest[PARENTS[j]] if PARENTS[j] >= 0 else 0)
+        head = f"{pad}{'ROOT' if j == 0 else 'JOINT'} {prefix}{names[JOINT_NAMES[j]]}"
+        chans = "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation" if j == 0 else \
+            "3 Zrotation Xrotation Yrotation"
+        lines = [head, pad + "{", f"{pad}\tOFFSET {off[0]:.4f} {off[1]:.4f} {off[2]:.4f}", f"{pad}\tCHANNELS {chans}"]
+        for c in kids[j]:
+            lines += block(c, depth + 1)
+        if not kids[j]:
+            lines += [f"{pad}\tEnd Site", pad + "\t{", f"{pad}\t\tOFFSET 0 5 0", pad + "\t}"]
+        return lines + [pad + "}"]
+    g = np.random.default_rng(0)
+    rows = []
+    for t in range(frames):
+        root = [2.0 * t, 95.0, 0.0] + g.uniform(-25, 25, 3).tolist()
+        rows.append(" ".join(f"{v:.4f}" for v in root + g.uniform(-25, 25, 3 * 21).tolist()))
+    text = "HIERARCHY\n" + "\n".join(block(0, 0)) + f"\nMOTION\nFrames: {frames}\nFrame Time: 0.0333333333333\n"
+    path.write_text(text + "\n".join(rows) + "\n")
+
+
+@pytest.mark.parametrize("rig,toe", [("mixamo", "ToeBase"), ("lafan1", "Toe")])
+def test_mixamo_and_lafan1_rigs_retarget(tmp_path, rig, toe):
+    names = {**RIG_NAMES, "left_foot": "Left" + toe, "right_foot": "Right" + toe}
+    _rig_bvh(tmp_path / "clip.bvh", names, prefix="mixamorig:" if rig == "mixamo" else "")
+    motion, info = retarget(read_bvh(tmp_path / "clip.bvh"), fps=30.0)
+    assert info["table"] == rig and motion.frames == 20
+    assert info["error_limbs_mean"] < 0.01 and info["error_limbs_max"] < 0.03, info["error_limbs_max"]
