@@ -15,7 +15,7 @@ TINY_LIFTER = {"lifter": {"width": 16, "dilations": [1]},
 
 
 @pytest.mark.parametrize("argv", [["--bvh", "no/such/dir"], ["--init", "no/such.pt"], ["--config", "no/such.json"],
-                                  ["--steps", "0"]])
+                                  ["--steps", "0"], ["--export", "."]])
 def test_train_bad_input(argv, tmp_path, capsys):
     preset = [] if argv[0] == "--config" else ["--preset", "tiny"]    # --config and --preset exclude each other
     assert train_cli.main(["--out", str(tmp_path / "run"), *argv, *preset]) == 2

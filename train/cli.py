@@ -34,6 +34,8 @@ def main(argv=None) -> int:
     try:
         preset = load_config(args.config) if args.config else get_preset(args.preset or "small")
         check_run_paths(args.out, args.bvh, args.init)
+        if args.export is not None and args.export.is_dir():
+            raise ValueError(f"{args.export}: --export is a folder, not a checkpoint file")
         preset = with_overrides(preset, train={"steps": args.steps} if args.steps is not None else {},
                                 data={"bvh_dir": str(args.bvh.resolve())} if args.bvh else {})
         trainer = Trainer(preset, args.out, device=args.device, resume=args.resume, init=args.init)
