@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import types
 import typing
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -77,8 +78,27 @@ def from_dict(cls, d: dict):
             v = from_dict(tp, v)
         elif isinstance(v, list):
             v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        _check_type(cls, k, tp, v)
         kwargs[k] = v
     return cls(**kwargs)
+
+
+_SIMPLE = {int: lambda v: isinstance(v, int) and not isinstance(v, bool),
+           float: lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+           bool: lambda v: isinstance(v, bool), str: lambda v: isinstance(v, str),
+           tuple: lambda v: isinstance(v, tuple), type(None): lambda v: v is None}
+
+
+def _check_type(cls, key: str, tp, v) -> None:
+    """A config value of the field's kind (int, float, bool, str, tuple, or None where the field allows it;
+    other annotations are not checked), else ValueError naming the field: a "10" for steps fails here,
+    in one line, not deep in the training."""
+    kinds = typing.get_args(tp) if typing.get_origin(tp) in (typing.Union, getattr(types, "UnionType", None)) \
+        else (tp,)
+    kinds = [typing.get_origin(k) or k for k in kinds]
+    if all(k in _SIMPLE for k in kinds) and not any(_SIMPLE[k](v) for k in kinds):
+        names = " or ".join("null" if k is type(None) else k.__name__ for k in kinds)
+        raise ValueError(f"{cls.__name__}.{key}: expected {names}, got {v!r}")
 
 
 def _override(obj, d: dict):
@@ -119,6 +139,8 @@ def load_config(path: str | Path) -> Preset:
         d = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: cannot read config ({e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: a config is a JSON object ({{\"preset\": ..., \"train\": {{...}}, ...}})")
     base = get_preset(d.pop("preset", "small"))
     unknown = set(d) - {"model", "diffusion", "train", "data"}
     if unknown:

@@ -59,6 +59,8 @@ class LifterRun:
     def from_dict(cls, d: dict) -> "LifterRun":
         from .config import _override
         base = cls()
+        if not isinstance(d, dict):
+            raise ValueError("lifter config: expected a JSON object ({\"lifter\": {...}, \"train\": {...}, ...})")
         unknown = set(d) - {"lifter", "train", "data"}
         if unknown:
             raise ValueError(f"lifter config: unknown sections {sorted(unknown)}")

@@ -88,3 +88,20 @@ def test_shipped_prior_was_trained_with_the_config_the_readme_names():
             del given["bvh_dir"], read["bvh_dir"]
         assert as_json(given) == as_json(read), section
     assert recorded["data"]["short_clip_speed"] == 0.5
+
+
+BAD_CONFIGS = [(train_cli, {"preset": "tiny", "train": {"steps": "ten"}}, "TrainConfig.steps: expected int"),
+               (train_cli, {"preset": "tiny", "model": {"width": 32.5}}, "ModelConfig.width: expected int"),
+               (train_cli, [1, 2], "a config is a JSON object"),
+               (lifter_cli, {"train": {"steps": 2.5}}, "LifterTrainConfig.steps: expected int"),
+               (lifter_cli, [1, 2], "expected a JSON object")]
+
+
+@pytest.mark.parametrize("cli,doc,words", BAD_CONFIGS)
+def test_config_values_of_the_wrong_kind_exit_2_naming_the_field(cli, doc, words, tmp_path, capsys):
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(json.dumps(doc))
+    assert cli.main(["--config", str(cfg), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+    assert not (tmp_path / "run").exists()
