@@ -16,7 +16,7 @@ DESCRIPTION = ("2D keypoints (OpenPose folder, COCO-17 or MMPose .json, .npz) ->
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="seqprior-infer", description=DESCRIPTION)
     ap.add_argument("input", type=Path, help="OpenPose folder, COCO-17 or MMPose .json, or .npz")
-    ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json")
+    ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json|.bvh")
     ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"),
                     help="image size in pixels (default: camera.json's, else the input's own)")
     ap.add_argument("--focal", type=float, help="focal length in pixels (default: camera.json or a default FOV)")
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         device = str(resolve_device(args.device))
         motion = run_method(args.method, kp, camera, args.steps, args.seed,
                             str(args.checkpoint) if args.checkpoint else None, device)
-        write_output(args.output, motion, camera, kp.present())
+        written = write_output(args.output, motion, camera, kp.present())
         if args.preview:
             write_preview(args.preview, motion, kp, camera)
     except (InputError, KeypointError, CheckpointError, ValueError) as e:
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
         return 2
     secs = time.time() - t0
     dur = kp.frames / (kp.fps or 30.0)
-    print(f"wrote {args.output}: {motion.batch} person(s), {kp.frames} frames, {args.method}, "
+    print(f"wrote {', '.join(map(str, written))}: {motion.batch} person(s), {kp.frames} frames, {args.method}, "
           f"{secs:.1f} s ({secs / max(dur, 1e-9):.2f} s per second of motion), {camera_note}")
     return 0
 

@@ -1,11 +1,11 @@
 """Self-describing checkpoints: weights + config dict + schema version, loaded with weights_only=True."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import torch
+
+from .files import atomic_write
 
 SCHEMA_VERSION = 1
 KIND = "seqprior-prior"
@@ -19,15 +19,7 @@ def save_checkpoint(path: str | Path, payload: dict) -> None:
     """Atomic write (temp file then rename) of a dict of tensors / plain values."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save({"schema_version": SCHEMA_VERSION, "kind": KIND, **payload}, tmp)
-        os.chmod(tmp, 0o644)   # mkstemp makes it private; a checkpoint is a normal file
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda tmp: torch.save({"schema_version": SCHEMA_VERSION, "kind": KIND, **payload}, tmp))
 
 
 def load_checkpoint(path: str | Path, map_location="cpu") -> dict:

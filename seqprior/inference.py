@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .camera import Camera
+from .files import atomic_write
 from .keypoints import Keypoints, read_camera_json
 from .motion import Motion
 from .skeleton import PARENTS
 
-OUTPUT_SUFFIXES = (".usda", ".usd", ".usdc", ".npz", ".json")
+OUTPUT_SUFFIXES = (".usda", ".usd", ".usdc", ".npz", ".json", ".bvh")
 PREVIEW_SUFFIXES = (".png", ".gif", ".mp4")
 
 
@@ -127,33 +126,27 @@ def run_method(method: str, kp: Keypoints, camera: Camera, steps: int | None, se
         return prior.reconstruct(kp, camera, steps=steps, seed=seed)
 
 
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def write_output(path: Path, motion: Motion, camera: Camera, present: torch.Tensor | None = None) -> None:
+def write_output(path: Path, motion: Motion, camera: Camera, present: torch.Tensor | None = None) -> list[Path]:
     """.usd(a|c): the USD contract (a person invisible where ``present`` (P, T) is False); .npz: joints
-    (P, T, 22, 3), names, fps, present (P, T); .json: the same as lists."""
+    (P, T, 22, 3), names, fps, present (P, T); .json: the same as lists; .bvh: one file per person
+    (``bvh_export``). Returns the files written."""
     from .skeleton import JOINT_NAMES
     suffix = path.suffix.lower()
     present = torch.ones(motion.batch, motion.frames, dtype=torch.bool) if present is None else present.bool()
     if suffix in (".usda", ".usd", ".usdc"):
         motion.save_usd(path, camera=camera, present=present.cpu().numpy())
-        return
+        return [path]
+    if suffix == ".bvh":
+        return motion.save_bvh(path)
     joints = motion.fk()[0].detach().cpu().numpy().astype(np.float32)
     if suffix == ".npz":
-        _atomic(path, lambda p: np.savez_compressed(p, joints=joints, names=np.array(JOINT_NAMES), fps=motion.fps,
-                                                    present=present.cpu().numpy()))
+        atomic_write(path, lambda p: np.savez_compressed(p, joints=joints, names=np.array(JOINT_NAMES),
+                                                         fps=motion.fps, present=present.cpu().numpy()))
     else:
         doc = {"fps": motion.fps, "names": list(JOINT_NAMES), "joints": joints.round(5).tolist(),
                "present": present.cpu().tolist()}
-        _atomic(path, lambda p: p.write_text(json.dumps(doc)))
+        atomic_write(path, lambda p: p.write_text(json.dumps(doc)))
+    return [path]
 
 
 def write_preview(path: Path, motion: Motion, kp: Keypoints, camera: Camera) -> None:

@@ -109,6 +109,12 @@ class Motion:
         return replace(self, root_pos=self.root_pos.detach(), rot=self.rot.detach(),
                        contacts=self.contacts.detach(), scales=self.scales.detach())
 
+    def save_bvh(self, path) -> list:
+        """Write each motion of the batch as a BVH file (``bvh_export``: one person per file, ``path``
+        itself for one, ``NAME_0.bvh``, ``NAME_1.bvh``, ... for several). Returns the paths."""
+        from .bvh_export import write_bvh
+        return write_bvh(path, self)
+
     def save_usd(self, path, camera=None, names=None, present=None) -> None:
         """Write every motion of the batch as one person (SkelRoot) of a USD stage; present (B, T) bool
         (e.g. ``Keypoints.present()``): each person invisible where False."""

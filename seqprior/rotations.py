@@ -75,6 +75,21 @@ def euler_to_matrix(angles: Tensor, order: str) -> Tensor:
     return R
 
 
+def matrix_to_euler(R: Tensor, order: str) -> Tensor:
+    """The inverse of ``euler_to_matrix`` for the six orders of three distinct axes: (..., 3, 3) ->
+    (..., 3) radians, the middle angle in [-pi/2, pi/2] (at +-pi/2, gimbal lock, the first and last
+    axes turn together and their split is arbitrary)."""
+    _check_last(R, 3, 3, name="matrix_to_euler")
+    if sorted(order.upper()) != ["X", "Y", "Z"]:
+        raise ValueError(f"matrix_to_euler: bad axis order {order!r}")
+    i, j, k = ("XYZ".index(a) for a in order.upper())
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0                          # an even permutation of X, Y, Z
+    b = torch.asin((sign * R[..., i, k]).clamp(-1.0, 1.0))
+    a = torch.atan2(-sign * R[..., j, k], R[..., k, k])
+    c = torch.atan2(-sign * R[..., i, j], R[..., i, i])
+    return torch.stack([a, b, c], -1)
+
+
 def axis_rotation(axis: str, angle: Tensor) -> Tensor:
     """Rotation about a principal axis. angle (...,) radians -> (..., 3, 3)."""
     c, s = torch.cos(angle), torch.sin(angle)

@@ -15,8 +15,6 @@ world positions and the skinned mesh are the same either way.
 """
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +22,7 @@ import torch
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 from .camera import Camera
+from .files import atomic_write
 from .motion import Motion
 from .rotations import matrix_to_quaternion
 from .skeleton import PARENTS, SKELETON, rest_joints, scaled_offsets
@@ -264,15 +263,12 @@ def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[st
         raise USDExportError(f"{path}: USD output must end in one of {', '.join(USD_EXTENSIONS)}")
     if not path.parent.is_dir():
         raise USDExportError(f"{path}: output folder {path.parent} does not exist")
-    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")  # same folder: atomic rename
-    try:
-        stage = build_stage(motion, camera, names, present=present)
+    stage = build_stage(motion, camera, names, present=present)
+
+    def export(tmp: Path) -> None:
         if not stage.GetRootLayer().Export(str(tmp)):
             raise USDExportError(f"{path}: USD could not write the file")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, export)
 
 
 def _open(path_or_stage) -> Usd.Stage:

@@ -2,7 +2,7 @@
 
 Run by ``tests/test_blender.py`` under a Python that has ``bpy`` (PyPI, about 1 GB, so not a CI
 dependency) and nothing of seqprior (Blender bundles its own OpenUSD; usd-core's in the same process
-could clash). usage: python blender_import.py FILE.usd POINTS.json OUT.json
+could clash). usage: python blender_import.py FILE.usd|FILE.bvh POINTS.json OUT.json
 POINTS.json: {"points": [[x, y, z], ...] in the file's Y-up world, "width": W, "height": H}, projected
 through the imported camera. OUT.json, in the file's Y-up world (Blender's Z-up undone):
 {"fps", "frame_range", "armatures": {name: {"parent", "bones": [...], "heads"/"tails": [frame][bone][xyz]}},
@@ -57,9 +57,24 @@ def camera_uv(scene, points, width: int, height: int) -> list:
     return uv
 
 
+def import_file(path: str) -> None:
+    """USD through File > Import > Universal Scene Description; BVH through Motion Capture (.bvh), in
+    centimetres, Y up, the scene's frame rate and range set from the file."""
+    if not path.lower().endswith(".bvh"):
+        bpy.ops.wm.usd_import(filepath=path)
+        return
+    import addon_utils
+    addon_utils.enable("io_anim_bvh")
+    bpy.ops.import_anim.bvh(filepath=path, global_scale=0.01, axis_forward="-Z", axis_up="Y",
+                            update_scene_fps=True, update_scene_duration=True)
+    scene = bpy.context.scene
+    action = next(o for o in scene.objects if o.type == "ARMATURE").animation_data.action
+    scene.frame_start, scene.frame_end = (int(round(f)) for f in action.frame_range)
+
+
 def main(usd_path: str, points_path: str, out_path: str) -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.wm.usd_import(filepath=usd_path)
+    import_file(usd_path)
     scene = bpy.context.scene
     objs = list(scene.objects)
     arms = [o for o in objs if o.type == "ARMATURE"]

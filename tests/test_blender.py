@@ -25,16 +25,21 @@ pytestmark = pytest.mark.skipif(BLENDER_PYTHON is None,
 P, T = 2, 8
 
 
+def random_motion() -> Motion:
+    """P people in random poses and proportions, T frames at 25 fps."""
+    g = torch.Generator().manual_seed(0)
+    rot = axis_angle_to_matrix(0.6 * torch.randn(P, T, 22, 3, generator=g))
+    root = torch.tensor([0.0, 1.0, 4.0]) + 0.3 * torch.randn(P, T, 3, generator=g)
+    return Motion(root, rot, torch.zeros(P, T, 4), 0.8 + 0.4 * torch.rand(P, 4, generator=g), fps=25.0)
+
+
 @pytest.fixture(scope="module", params=[".usda", ".usdc"])
 def imported(request, tmp_path_factory):
     """Two people in random poses and proportions, a pitched and rolled off-centre camera, written to
     text or binary USD and read back by Blender: (motion, camera, points, Blender's dump). Person 1 is
     not present in the first 3 frames (invisible there, as the CLI writes a track that starts late):
     Blender does not read animated visibility, but must still import that person whole."""
-    g = torch.Generator().manual_seed(0)
-    rot = axis_angle_to_matrix(0.6 * torch.randn(P, T, 22, 3, generator=g))
-    root = torch.tensor([0.0, 1.0, 4.0]) + 0.3 * torch.randn(P, T, 3, generator=g)
-    motion = Motion(root, rot, torch.zeros(P, T, 4), 0.8 + 0.4 * torch.rand(P, 4, generator=g), fps=25.0)
+    motion = random_motion()
     camera = Camera(640, 480, focal=500.0, cx=300.0, cy=250.0, pitch=0.2, roll=0.1)
     d = tmp_path_factory.mktemp("blender")
     out = d / f"out{request.param}"
@@ -43,11 +48,17 @@ def imported(request, tmp_path_factory):
     ue.write_usd(out, motion, camera, present=present)
     points = [[0.4, 1.2, 3.0], [-1.0, 0.8, 5.0], [0.2, 0.3, 2.0]]
     (d / "points.json").write_text(json.dumps({"points": points, "width": camera.width, "height": camera.height}))
+    return motion, camera, points, blender_dump(out, d / "points.json")
+
+
+def blender_dump(path: Path, points: Path) -> dict:
+    """``blender_import.py``'s dump of ``path`` as Blender imports it."""
     helper = Path(__file__).with_name("blender_import.py")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}       # nothing of ours in Blender's process
-    subprocess.run([BLENDER_PYTHON, str(helper), str(out), str(d / "points.json"), str(d / "got.json")],
+    got = path.with_name(path.name + ".got.json")
+    subprocess.run([BLENDER_PYTHON, str(helper), str(path), str(points), str(got)],
                    check=True, capture_output=True, env=env, timeout=300)
-    return motion, camera, points, json.loads((d / "got.json").read_text())
+    return json.loads(got.read_text())
 
 
 def person(armature: dict) -> int:
@@ -120,3 +131,18 @@ def test_the_camera_lens_reads_in_millimetres(imported):
     lens, sensor = got["camera_mm"]
     assert sensor == pytest.approx(36.0, rel=1e-5)
     assert lens == pytest.approx(36.0 * camera.focal / camera.width, rel=1e-5)
+
+
+def test_bvh_imports_with_bone_heads_on_our_joints(tmp_path):
+    """The .bvh output through Blender's Motion Capture importer (centimetres, Y up): one armature of
+    our 22 joints, at the file's frame rate, each bone head on our joint at every frame."""
+    from seqprior.bvh_export import bvh_text
+    motion = random_motion()
+    path = tmp_path / "person.bvh"
+    path.write_text(bvh_text(motion, 1))
+    (tmp_path / "points.json").write_text(json.dumps({"points": [], "width": 1, "height": 1}))
+    got = blender_dump(path, tmp_path / "points.json")
+    (arm,) = got["armatures"].values()
+    assert sorted(arm["bones"]) == sorted(JOINT_NAMES) and got["fps"] == 25.0
+    order = [JOINT_NAMES.index(n) for n in arm["bones"]]
+    np.testing.assert_allclose(np.array(arm["heads"]), motion.fk()[0][1].double().numpy()[:, order], atol=1e-4)

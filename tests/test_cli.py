@@ -41,6 +41,17 @@ def test_usd_and_npz_outputs_agree(openpose_dir, tmp_path, tiny_checkpoint):
     assert stage.GetPrimAtPath("/World/Camera").IsA(UsdGeom.Camera)
 
 
+def test_bvh_output_holds_the_same_joints(openpose_dir, tmp_path, tiny_checkpoint, capsys):
+    from seqprior.bvh import bvh_forward_kinematics, read_bvh
+    args = ["--checkpoint", str(tiny_checkpoint), "--steps", "2", "--device", "cpu"]
+    assert main([str(openpose_dir), "-o", str(tmp_path / "out.npz"), *args]) == 0
+    assert main([str(openpose_dir), "-o", str(tmp_path / "out.bvh"), *args]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith(f"wrote {tmp_path / 'out.bvh'}: 1 person")
+    clip = read_bvh(tmp_path / "out.bvh", skip_first_frame=False)
+    pos = bvh_forward_kinematics(clip, unit_scale=0.01)[0][:, [clip.names.index(n) for n in JOINT_NAMES]]
+    assert np.allclose(pos.numpy(), np.load(tmp_path / "out.npz")["joints"][0], atol=1e-4)
+
+
 def test_fit_method_and_preview(openpose_dir, tmp_path):
     out, png = tmp_path / "fit.json", tmp_path / "preview.png"
     assert main([str(openpose_dir), "-o", str(out), "--method", "fit", "--preview", str(png)]) == 0

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from seqprior.rotations import (axis_angle_to_matrix, euler_to_matrix, geodesic_angle, matrix_to_axis_angle,
-                                matrix_to_quaternion, matrix_to_rot6d, quaternion_to_matrix, rot6d_to_matrix,
+                                matrix_to_euler, matrix_to_quaternion, matrix_to_rot6d, quaternion_to_matrix, rot6d_to_matrix,
                                 rotation_between)
 
 G = torch.Generator().manual_seed(0)
@@ -46,6 +46,17 @@ def test_column_vector_convention():
     R = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.pi / 2], dtype=torch.float64))
     x = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
     assert torch.allclose(R @ x, torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64), atol=1e-12)
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_matrix_to_euler_round_trip_float64(order):
+    a = (torch.rand(200, 3, generator=G, dtype=torch.float64) * 2 - 1) * torch.tensor([3.1, 1.5, 3.1])
+    R = euler_to_matrix(a, order)
+    assert torch.allclose(matrix_to_euler(R, order), a, atol=1e-9)           # middle angle within +-pi/2
+    any_R = axis_angle_to_matrix(torch.randn(200, 3, generator=G, dtype=torch.float64))
+    assert torch.allclose(euler_to_matrix(matrix_to_euler(any_R, order), order), any_R, atol=1e-9)
+    with pytest.raises(ValueError):
+        matrix_to_euler(R, "XXY")
 
 
 def test_euler_intrinsic_order():

@@ -1,0 +1,69 @@
+"""BVH export read back by our own BVH reader (an independent parse and FK): the joints come back where
+our forward kinematics puts them, for random poses, proportions and any frame rate."""
+import numpy as np
+import pytest
+import torch
+
+from seqprior.bvh import bvh_forward_kinematics, read_bvh
+from seqprior.bvh_export import bvh_paths, bvh_text, hierarchy_order
+from seqprior.motion import Motion
+from seqprior.rotations import axis_angle_to_matrix
+from seqprior.skeleton import JOINT_NAMES, PARENTS
+
+
+def _motion(B: int = 2, T: int = 7, fps: float = 25.0) -> Motion:
+    g = torch.Generator().manual_seed(0)
+    rot = axis_angle_to_matrix(1.2 * torch.randn(B, T, 22, 3, generator=g, dtype=torch.float64))
+    root = torch.tensor([0.5, 0.9, 4.0], dtype=torch.float64) + 0.3 * torch.randn(B, T, 3, generator=g,
+                                                                                 dtype=torch.float64)
+    return Motion(root, rot, torch.zeros(B, T, 4), 0.8 + 0.4 * torch.rand(B, 4, generator=g, dtype=torch.float64), fps)
+
+
+@pytest.mark.parametrize("b", [0, 1])
+def test_bvh_round_trip_through_our_reader(tmp_path, b):
+    motion = _motion()
+    path = tmp_path / "p.bvh"
+    path.write_text(bvh_text(motion, b))
+    clip = read_bvh(path, skip_first_frame=False)
+    assert sorted(clip.names) == sorted(JOINT_NAMES) and clip.fps == pytest.approx(25.0)
+    assert [clip.parents[clip.names.index(n)] for n in JOINT_NAMES[1:]] == \
+        [clip.names.index(JOINT_NAMES[p]) for p in PARENTS[1:]]
+    pos, _ = bvh_forward_kinematics(clip, unit_scale=0.01)                     # cm -> m
+    order = [clip.names.index(n) for n in JOINT_NAMES]
+    want = motion.fk()[0][b].numpy()
+    np.testing.assert_allclose(pos[:, order].numpy(), want, atol=1e-6)        # 5 decimals of a cm
+
+
+def test_hierarchy_order_lists_parents_first_depth_first():
+    order = hierarchy_order()
+    assert sorted(order) == list(range(22)) and order[0] == 0
+    seen = set()
+    for j in order:
+        assert PARENTS[j] < 0 or PARENTS[j] in seen
+        seen.add(j)
+
+
+def test_one_file_per_person(tmp_path):
+    assert bvh_paths(tmp_path / "a.bvh", 1) == [tmp_path / "a.bvh"]
+    assert bvh_paths(tmp_path / "a.bvh", 3) == [tmp_path / f"a_{p}.bvh" for p in range(3)]
+    assert bvh_paths(tmp_path / "a.bvh", 12)[-1] == tmp_path / "a_11.bvh"
+    assert bvh_paths(tmp_path / "a.bvh", 12)[0] == tmp_path / "a_00.bvh"
+
+
+def test_save_bvh_writes_one_file_per_person_and_nothing_on_failure(tmp_path, monkeypatch):
+    motion = _motion(B=2)
+    paths = motion.save_bvh(tmp_path / "out.bvh")
+    assert paths == [tmp_path / "out_0.bvh", tmp_path / "out_1.bvh"] and all(p.is_file() for p in paths)
+    assert motion[0:1].save_bvh(tmp_path / "one.bvh") == [tmp_path / "one.bvh"]
+    import seqprior.bvh_export as be
+    calls = []
+
+    def failing(m, b):
+        calls.append(b)
+        if b == 1:
+            raise RuntimeError("disk full")
+        return "HIERARCHY\n"
+    monkeypatch.setattr(be, "bvh_text", failing)
+    with pytest.raises(RuntimeError):
+        motion.save_bvh(tmp_path / "bad.bvh")
+    assert calls == [0, 1] and not list(tmp_path.glob("bad*")) and not list(tmp_path.glob(".*tmp*"))
