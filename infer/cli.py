@@ -9,8 +9,8 @@ import sys
 import time
 from pathlib import Path
 
-DESCRIPTION = ("2D keypoints (OpenPose folder, COCO-17 or MMPose .json, .npz) -> 3D skeletal motion in USD, or joint "
-               "positions in .npz / .json. Bad input: one line on stderr, exit 2, and no output file.")
+DESCRIPTION = ("2D keypoints (OpenPose folder, COCO-17 or MMPose .json, .npz) -> 3D skeletal motion in USD or "
+               "BVH, or joint positions in .npz / .json. Bad input: one line on stderr, exit 2, and no output file.")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
