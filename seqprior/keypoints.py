@@ -1,7 +1,8 @@
 """Readers and writers for 2D keypoint inputs.
 
 Supported inputs (see DESIGN.md, INPUT): a folder of OpenPose ``*_keypoints.json`` frame files
-(BODY_25 or COCO-18, told apart by length; optional ``camera.json``), a COCO-17 result ``.json``
+(BODY_25 or COCO-18, told apart by length; optional ``camera.json``), a folder of Ultralytics YOLO-pose
+label ``.txt`` files (COCO-17, normalised), a COCO-17 result ``.json``
 (a list of detections or ``{"annotations": [...]}``), MMPose's saved predictions ``.json``
 (``instance_info``: COCO-17, Halpe-26 or COCO-WholeBody), or a ``.npz`` with ``keypoints`` (T, K, 3) or
 (P, T, K, 3) in pixels and ``format``. Everything becomes a ``Keypoints``: (P, T, K, 3) x, y,
@@ -114,6 +115,7 @@ class _Raw:
     fps: float | None = None
     width: int | None = None
     height: int | None = None
+    unit: bool | None = None          # coordinates in [0, 1] of the image (None: told from the values)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -179,7 +181,7 @@ def read_camera_json(folder: str | Path) -> dict | None:
 def _read_openpose_folder(folder: Path) -> _Raw:
     files = sorted(folder.glob("*_keypoints.json"), key=lambda p: natural_key(p.name))
     if not files:
-        raise KeypointError(folder, "no OpenPose *_keypoints.json files in the folder")
+        raise KeypointError(folder, "no OpenPose *_keypoints.json (or YOLO-pose .txt) files in the folder")
     flats, ids, fmt = [], [], None
     for f in files:
         doc = _load_json(f)
@@ -212,6 +214,55 @@ def _openpose_id(person) -> int | None:
     v = person.get("person_id") if isinstance(person, dict) else None
     v = v[0] if isinstance(v, list) and len(v) == 1 else v
     return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
+
+
+YOLO_LENGTHS = {5 + 17 * 3: True, 5 + 17 * 2: False}   # class, box, 17 keypoints: with / without confidence
+
+
+def _yolo_line(values: list[float], where: str) -> tuple[np.ndarray, int | None]:
+    """One YOLO-pose label line (``class cx cy w h`` then 17 x ``x y [conf]``, normalised, then the box
+    confidence (``save_conf``) and a track id where written) -> ((17, 3) x, y, confidence, id or None)."""
+    base = next((n for n in YOLO_LENGTHS if len(values) in (n, n + 1, n + 2)), None)
+    if base is None:
+        raise KeypointError(where, f"{len(values)} numbers; a YOLO-pose line has 5 + 17 x 3 (or 17 x 2), then "
+                                   "optionally the confidence and a track id")
+    kp = np.asarray(values[5:base], dtype=np.float64).reshape(17, 3 if YOLO_LENGTHS[base] else 2)
+    if kp.shape[1] == 2:                                     # no confidences: (0, 0) marks a missing keypoint
+        kp = np.concatenate([kp, (kp != 0).any(-1, keepdims=True).astype(np.float64)], 1)
+    extra = values[base:]
+    last = extra[-1] if extra else None
+    track = int(last) if last is not None and (len(extra) == 2 or (last == int(last) and last > 1)) else None
+    return kp, track
+
+
+def _read_yolo_folder(folder: Path) -> _Raw:
+    """A folder of Ultralytics YOLO-pose labels (``save_txt``): one ``.txt`` per frame with detections,
+    a line per person; frames are placed by the number their names end in (``video_12.txt``: frame 12;
+    a missing number is a frame without detection), else in name order. Coordinates are normalised:
+    the image size comes from ``camera.json`` or the flags."""
+    files = sorted(folder.glob("*.txt"), key=lambda p: natural_key(p.name))
+    numbers = [re.search(r"(\d+)$", f.stem) for f in files]
+    order, _ = _frame_order([int(m.group(1)) for m in numbers] if all(numbers) else [f.stem for f in files])
+    where = {k: t for t, k in enumerate(order)}
+    frames = [np.zeros((0, 17, 3)) for _ in order]
+    ids: list[list] = [[] for _ in order]
+    for f, m in zip(files, numbers):
+        t = where[int(m.group(1))] if all(numbers) else where[f.stem]
+        rows = []
+        for i, line in enumerate(f.read_text(errors="replace").splitlines()):
+            if line.strip():
+                try:
+                    values = [float(v) for v in line.split()]
+                except ValueError:
+                    raise KeypointError(f, f"line {i + 1}: not numbers") from None
+                kp, track = _yolo_line(values, f"{f}: line {i + 1}")
+                rows.append(kp)
+                ids[t].append(track)
+        frames[t] = _as_people(np.stack(rows), 17, f) if rows else frames[t]
+    tracked = any(ids) and all(i is not None for ds in ids for i in ds)
+    cam = read_camera_json(folder) or {}
+    return _Raw(frames, "coco17", ids=ids if tracked else None, fps=cam.get("fps"), width=cam.get("width"),
+                height=cam.get("height"), unit=True)
 
 
 def _frame_order(ids: list) -> tuple[list, bool]:
@@ -463,7 +514,8 @@ def read_keypoints(path: str | Path, fps: float | None = None, image_size: tuple
     and is needed to turn normalised coordinates into pixels. Raises KeypointError."""
     path = Path(path)
     if path.is_dir():
-        raw = _read_openpose_folder(path)
+        yolo = not any(path.glob("*_keypoints.json")) and any(path.glob("*.txt"))
+        raw = _read_yolo_folder(path) if yolo else _read_openpose_folder(path)
     elif not path.exists():
         raise KeypointError(path, "no such file or folder")
     elif path.suffix.lower() == ".json":
@@ -473,12 +525,12 @@ def read_keypoints(path: str | Path, fps: float | None = None, image_size: tuple
     else:
         raise KeypointError(path, "unsupported input; expected an OpenPose folder, a COCO or MMPose .json or a .npz")
     width, height = image_size if image_size is not None else (raw.width, raw.height)
-    if _normalised(raw.frames):
+    if raw.unit or (raw.unit is None and _normalised(raw.frames)):
         if width is None or height is None:
             raise KeypointError(path, "coordinates are normalised to [0, 1] but the image size is unknown "
                                       "(add camera.json with width and height, or pass the image size)")
         # [0, 1] (OpenPose --keypoint_scale 3, MediaPipe), or [-1, 1] (--keypoint_scale 4) where any is negative
-        signed = any(bool((f[_visible(f)][:, :2] < 0).any()) for f in raw.frames if len(f))
+        signed = not raw.unit and any(bool((f[_visible(f)][:, :2] < 0).any()) for f in raw.frames if len(f))
         for f in raw.frames:
             uv = (f[..., :2] + 1.0) / 2.0 if signed else f[..., :2]
             f[..., :2] = uv * np.array([width, height]) * _visible(f)[..., None]

@@ -301,6 +301,50 @@ def test_openpose_person_ids_are_the_tracks(tmp_path):
     assert kp.shape[0] == 2 and torch.allclose(kp[0], torch.as_tensor(a, dtype=torch.float32), atol=1e-3)
 
 
+def _yolo_line(p: np.ndarray, t: int, conf: bool = True, extra: tuple = ()) -> str:
+    """One Ultralytics YOLO-pose label line of person p at frame t (1920 x 1080, normalised)."""
+    xy = p[t, :, :2] / np.array([1920.0, 1080.0])
+    kp = np.concatenate([xy, p[t, :, 2:]], 1) if conf else xy
+    return " ".join(f"{v:g}" for v in [0, 0.5, 0.5, 0.1, 0.3, *kp.reshape(-1), *extra])
+
+
+@pytest.mark.parametrize("conf,extra", [(True, ()), (False, ()), (True, (0.87,)), (True, (0.87, "id"))])
+def test_yolo_pose_label_folder(tmp_path, conf, extra):
+    a, b = person(8, -0.5, 0.0, "coco17"), person(8, 0.5, 0.0, "coco17")
+    folder = tmp_path / "labels"
+    folder.mkdir()
+    for t in range(8):
+        if t != 3:                                     # Ultralytics writes no file for a frame without anyone
+            lines = [_yolo_line(p, t, conf, tuple(i + 2 if e == "id" else e for e in extra))
+                     for i, p in enumerate((a, b))]
+            (folder / f"clip_{t + 1}.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(KeypointError, match="image size is unknown"):
+        read_keypoints(folder)
+    kp = read_keypoints(folder, image_size=(1920, 1080))
+    assert kp.format == "coco17" and kp.data.shape == (2, 8, 17, 3) and (kp.data[:, 3] == 0).all()
+    want = torch.as_tensor(np.stack([a, b]), dtype=torch.float32)
+    if not conf:
+        want[..., 2] = 1.0
+    order = [0, 1] if torch.allclose(kp.data[0, 0], want[0, 0], atol=0.05) else [1, 0]
+    keep = torch.arange(8) != 3
+    assert torch.allclose(kp.data[:, keep], want[order][:, keep], atol=0.05)
+
+
+def test_yolo_track_ids_and_bad_lines(tmp_path):
+    left, right = person(6, -0.5, 0.0, "coco17"), person(6, 0.5, 0.0, "coco17")
+    a, b = np.concatenate([left[:3], right[3:]]), np.concatenate([right[:3], left[3:]])    # they swap sides
+    (tmp_path / "t").mkdir()
+    for t in range(6):
+        lines = [_yolo_line(a, t, extra=(0.9, 7)), _yolo_line(b, t, extra=(0.9, 3))][::1 - 2 * (t % 2)]
+        (tmp_path / "t" / f"v_{t}.txt").write_text("\n".join(lines))
+    kp = read_keypoints(tmp_path / "t", image_size=(1920, 1080)).data
+    first = 0 if torch.allclose(kp[0, 0, :, :2], torch.as_tensor(a[0, :, :2], dtype=torch.float32), atol=0.05) else 1
+    assert torch.allclose(kp[first, :, :, :2], torch.as_tensor(a[:, :, :2], dtype=torch.float32), atol=0.05)
+    (tmp_path / "t" / "v_6.txt").write_text("0 0.5 0.5 0.1\n")
+    with pytest.raises(KeypointError, match="v_6.txt: line 1: 4 numbers"):
+        read_keypoints(tmp_path / "t", image_size=(1920, 1080))
+
+
 def test_malformed_openpose_inputs(tmp_path):
     good = person(3, 0.0, 0.0)[0].reshape(-1).tolist()
     assert "no such file" in _error(tmp_path / "nope")
