@@ -24,7 +24,7 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     exec(compile(_python_example(), "README.md", "exec"), scope)
     T = scope["kp"].frames
     assert tuple(scope["motion"].joint_positions().shape) == (T, 22, 3)
-    assert (tmp_path / "out.usda").stat().st_size > 0
+    assert (tmp_path / "out.usda").stat().st_size > 0 and (tmp_path / "out.bvh").stat().st_size > 0
     done, samples, mask = scope["done"], scope["samples"], scope["mask"]
     assert done.frames == 120 and samples.batch == 4
     kept = done.joint_positions()[mask] - samples[0].joint_positions()[mask]
