@@ -229,8 +229,9 @@ def _yolo_line(values: list[float], where: str) -> tuple[np.ndarray, int | None]
     kp = np.asarray(values[5:base], dtype=np.float64).reshape(17, 3 if YOLO_LENGTHS[base] else 2)
     if kp.shape[1] == 2:                                     # no confidences: (0, 0) marks a missing keypoint
         kp = np.concatenate([kp, (kp != 0).any(-1, keepdims=True).astype(np.float64)], 1)
-    extra = values[base:]
+    extra = [v for v in values[base:] if math.isfinite(v)]
     last = extra[-1] if extra else None
+    # one extra number is the box confidence (in [0, 1]) or a track id (an integer, from 1): above 1, an id
     track = int(last) if last is not None and (len(extra) == 2 or (last == int(last) and last > 1)) else None
     return kp, track
 
@@ -244,11 +245,10 @@ def _read_yolo_folder(folder: Path) -> _Raw:
     numbers = [re.search(r"(\d+)$", f.stem) for f in files]
     order, _ = _frame_order([int(m.group(1)) for m in numbers] if all(numbers) else [f.stem for f in files])
     where = {k: t for t, k in enumerate(order)}
-    frames = [np.zeros((0, 17, 3)) for _ in order]
+    rows: list[list] = [[] for _ in order]
     ids: list[list] = [[] for _ in order]
     for f, m in zip(files, numbers):
         t = where[int(m.group(1))] if all(numbers) else where[f.stem]
-        rows = []
         for i, line in enumerate(f.read_text(errors="replace").splitlines()):
             if line.strip():
                 try:
@@ -256,9 +256,9 @@ def _read_yolo_folder(folder: Path) -> _Raw:
                 except ValueError:
                     raise KeypointError(f, f"line {i + 1}: not numbers") from None
                 kp, track = _yolo_line(values, f"{f}: line {i + 1}")
-                rows.append(kp)
+                rows[t].append(kp)
                 ids[t].append(track)
-        frames[t] = _as_people(np.stack(rows), 17, f) if rows else frames[t]
+    frames = [_as_people(np.stack(r), 17, folder) if r else np.zeros((0, 17, 3)) for r in rows]
     tracked = any(ids) and all(i is not None for ds in ids for i in ds)
     cam = read_camera_json(folder) or {}
     return _Raw(frames, "coco17", ids=ids if tracked else None, fps=cam.get("fps"), width=cam.get("width"),

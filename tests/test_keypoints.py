@@ -340,6 +340,10 @@ def test_yolo_track_ids_and_bad_lines(tmp_path):
     kp = read_keypoints(tmp_path / "t", image_size=(1920, 1080)).data
     first = 0 if torch.allclose(kp[0, 0, :, :2], torch.as_tensor(a[0, :, :2], dtype=torch.float32), atol=0.05) else 1
     assert torch.allclose(kp[first, :, :, :2], torch.as_tensor(a[:, :, :2], dtype=torch.float32), atol=0.05)
+    (tmp_path / "two").mkdir()                         # two label files of one frame: both people read
+    for name, p in (("a_1.txt", left), ("b_1.txt", right)):
+        (tmp_path / "two" / name).write_text(_yolo_line(p, 0, extra=(0.9, float("nan"))))
+    assert read_keypoints(tmp_path / "two", image_size=(1920, 1080)).data.shape[:2] == (2, 1)
     (tmp_path / "t" / "v_6.txt").write_text("0 0.5 0.5 0.1\n")
     with pytest.raises(KeypointError, match="v_6.txt: line 1: 4 numbers"):
         read_keypoints(tmp_path / "t", image_size=(1920, 1080))
