@@ -34,6 +34,17 @@ def _ticking(denoiser):
     return wrapped
 
 
+def require_prior(ck: dict, path) -> dict:
+    """A loaded checkpoint's config if it holds a prior (model config, weights, feature statistics),
+    else CheckpointError naming what it is."""
+    config = ck.get("config") if isinstance(ck.get("config"), dict) else {}
+    if "model" not in config or not (ck.get("ema") or ck.get("model")) or "stats" not in ck:
+        what = " but a lifter run's (attach it to a prior: seqprior-train-lifter --attach)" if "lifter" in config \
+            else ""
+        raise CheckpointError(f"{path}: not a prior checkpoint{what}")
+    return config
+
+
 class Prior:
     """A trained denoiser with its feature statistics and configs."""
 
@@ -55,7 +66,8 @@ class Prior:
         """Load a checkpoint (the shipped ``assets/prior.pt`` by default); EMA weights when present."""
         from .config import from_dict
         ck = load_checkpoint(path or DEFAULT_CHECKPOINT, map_location=device)
-        model = Denoiser(from_dict(ModelConfig, ck["config"]["model"]))
+        config = require_prior(ck, path or DEFAULT_CHECKPOINT)
+        model = Denoiser(from_dict(ModelConfig, config["model"]))
         weights = ck.get("ema") or ck["model"]
         try:
             model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in weights.items()})

@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from seqprior.checkpoint import CheckpointError
 from seqprior.prior import DEFAULT_CHECKPOINT, Prior
 from train import cli as train_cli
 from train import lifter_cli
@@ -55,6 +56,18 @@ def test_lifter_cli_bad_input_and_tiny_run_attaches(tmp_path, capsys, tiny_check
     prior_copy.write_bytes(tiny_checkpoint.read_bytes())
     assert lifter_cli.main(["--config", str(cfg), "--out", str(tmp_path / "run"), "--attach", str(prior_copy)]) == 0
     assert Prior.load(prior_copy).lifter is not None
+    # a lifter run's checkpoint is not a prior: refused as --attach and as seqprior-infer's --checkpoint
+    run_ck = str(tmp_path / "run" / "last.pt")
+    capsys.readouterr()
+    assert lifter_cli.main(["--config", str(cfg), "--out", str(tmp_path / "run2"), "--attach", run_ck]) == 2
+    assert "not a prior checkpoint" in capsys.readouterr().err and not (tmp_path / "run2").exists()
+    from infer.cli import main as infer_main
+    from seqprior.skeleton import ASSETS
+    example = str(ASSETS / "examples" / "walk_clean")
+    assert infer_main([example, "-o", str(tmp_path / "o.npz"), "--checkpoint", run_ck]) == 2
+    assert "not a prior checkpoint" in capsys.readouterr().err and not (tmp_path / "o.npz").exists()
+    with pytest.raises(CheckpointError, match="not a prior checkpoint but a lifter run's"):
+        Prior.load(run_ck)
 
 
 def test_shipped_training_configs_load():

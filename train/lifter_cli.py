@@ -27,13 +27,14 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from dataclasses import replace
     from seqprior.checkpoint import CheckpointError, load_checkpoint
+    from seqprior.prior import require_prior
     from seqprior.lifter_training import LifterRun, LifterTrainer, attach_lifter, load_lifter_run
     from train import check_run_paths
     try:
         run = load_lifter_run(args.config) if args.config else LifterRun()
         check_run_paths(args.out, args.bvh, args.init)
         if args.attach is not None:
-            load_checkpoint(args.attach)           # fail now, not after the training
+            require_prior(load_checkpoint(args.attach), args.attach)      # fail now, not after the training
         run = replace(run, train=replace(run.train, steps=args.steps if args.steps is not None else run.train.steps),
                       data=replace(run.data, bvh_dir=str(args.bvh.resolve())) if args.bvh else run.data)
         trainer = LifterTrainer(run, args.out, resume=args.resume, init=args.init)
