@@ -19,6 +19,7 @@ from .losses import fk_features, total_loss
 from .masks import sample_known_masks
 from .model import Denoiser
 from .motion import FeatureStats
+from .prior import require_prior
 from .progress import Progress
 
 
@@ -140,6 +141,7 @@ class Trainer:
         """Fine-tuning: weights, EMA and normalisation from another run's checkpoint (same model
         config); optimiser, step and data stream start fresh under this run's config."""
         ck = load_checkpoint(path, map_location=self.device)
+        require_prior(ck, path)
         if ck["config"]["model"] != self.p.to_dict()["model"]:
             raise ValueError(f"{path}: --init needs a checkpoint with the same model config as this run")
         ema = ck["ema"]                      # an exported checkpoint has only the EMA weights

@@ -68,6 +68,8 @@ def test_lifter_cli_bad_input_and_tiny_run_attaches(tmp_path, capsys, tiny_check
     assert "not a prior checkpoint" in capsys.readouterr().err and not (tmp_path / "o.npz").exists()
     with pytest.raises(CheckpointError, match="not a prior checkpoint but a lifter run's"):
         Prior.load(run_ck)
+    assert train_cli.main(["--preset", "tiny", "--out", str(tmp_path / "run3"), "--init", run_ck]) == 2
+    assert "not a prior checkpoint" in capsys.readouterr().err and not (tmp_path / "run3").exists()
 
 
 def test_shipped_training_configs_load():
