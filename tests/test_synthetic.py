@@ -149,3 +149,13 @@ def test_look_command(tmp_path, capsys):
     main(["--out", str(out), "--n", "2", "--seed", "0", "--frames", "4", "--cell", "64"])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "row 1:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,words", [(["--out", "s.txt"], "must end in .png"), (["--n", "0"], "--n must be"),
+                                        (["--actions", "walk,fly"], "unknown action 'fly'")])
+def test_look_command_refuses_bad_arguments(argv, words, tmp_path, capsys):
+    from seqprior.synthetic.__main__ import main
+    full = ["--out", str(tmp_path / "s.png"), *argv]
+    with pytest.raises(SystemExit) as e:
+        main(full)
+    assert e.value.code == 2 and words in capsys.readouterr().err and not list(tmp_path.iterdir())

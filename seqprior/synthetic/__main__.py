@@ -12,7 +12,7 @@ import torch
 
 from ..motion import Motion
 from ..rotations import yaw_matrix
-from . import SyntheticConfig, generate, measure_plausibility
+from . import SyntheticConfig, SyntheticError, generate, measure_plausibility
 
 
 def facing_x(motion: Motion) -> Motion:
@@ -36,12 +36,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cell", type=int, default=120, help="cell size in pixels")
     ap.add_argument("--actions", default="", help="comma-separated actions to draw only (default: all)")
     args = ap.parse_args(argv)
+    if not args.out.lower().endswith(".png"):
+        ap.error(f"--out must end in .png, got {args.out!r}")
+    for flag in ("n", "frames", "cell"):
+        if getattr(args, flag) < 1:
+            ap.error(f"--{flag} must be at least 1, got {getattr(args, flag)}")
     from ..render import contact_sheet, write_png
     cfg = SyntheticConfig()
     if args.actions:
         cfg = SyntheticConfig(actions=tuple((a, 1.0) for a in args.actions.split(",")))
     start = time.perf_counter()
-    motion, labels = generate(args.n, cfg, torch.Generator().manual_seed(args.seed))
+    try:
+        motion, labels = generate(args.n, cfg, torch.Generator().manual_seed(args.seed))
+    except SyntheticError as e:
+        ap.error(str(e))
     elapsed = time.perf_counter() - start
     write_png(args.out, contact_sheet(facing_x(motion), n_frames=args.frames, cell=args.cell, view=args.view))
     for i, label in enumerate(labels):
