@@ -535,6 +535,8 @@ def retarget_report(folder, fps: float = 30.0, max_frames: int | None = None) ->
     """Retarget every .bvh below ``folder`` and print per-clip and overall errors (mm) over the 12 limb
     joints and all 22 joints, and the load + retarget time. Returns the overall numbers."""
     paths = sorted(Path(folder).rglob("*.bvh"))
+    if not paths:
+        raise BVHError(f"{folder}: no .bvh files below it")
     start, rows, errs = time.perf_counter(), [], []
     for path in paths:
         _, info = retarget(read_bvh(path, max_frames=max_frames), fps)
@@ -561,4 +563,7 @@ def retarget_report(folder, fps: float = 30.0, max_frames: int | None = None) ->
 
 
 if __name__ == "__main__":  # python -m seqprior.bvh FOLDER
-    retarget_report(sys.argv[1] if len(sys.argv) > 1 else ".")
+    try:
+        retarget_report(sys.argv[1] if len(sys.argv) > 1 else ".")
+    except BVHError as e:
+        sys.exit(f"python -m seqprior.bvh: error: {e}")

@@ -156,5 +156,8 @@ if __name__ == "__main__":
     ap.add_argument("--exclude", default="", help="comma-separated clip stems left out")
     ap.add_argument("-o", "--out", type=Path, help="JSON path (default: the shipped asset)")
     a = ap.parse_args()
-    d = write_calibration(a.bvh_dir, tuple(x for x in a.exclude.split(",") if x), a.out)
+    try:
+        d = write_calibration(a.bvh_dir, tuple(x for x in a.exclude.split(",") if x), a.out)
+    except ValueError as e:                    # DataError, BVHError: a folder without readable clips
+        ap.error(str(e))
     print(f"mean displacement {float(d.norm(dim=-1).mean()) * 1000:.1f} mm over {len(d)} markers")

@@ -14,6 +14,7 @@ import time
 
 import torch
 
+from .checkpoint import CheckpointError
 from .ground import CONTACT_JOINTS, foot_clearance, motion_contacts
 from .motion import Motion
 from .prior import Prior
@@ -60,7 +61,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    prior = Prior.load(args.checkpoint)
+    if args.n < 1 or args.frames < 1:
+        ap.error(f"--n and --frames must be at least 1, got {args.n} and {args.frames}")
+    try:
+        prior = Prior.load(args.checkpoint)
+    except CheckpointError as e:
+        ap.error(str(e))
     samples = prior.sample(frames=args.frames, n=args.n, seed=args.seed)
     again = prior.sample(frames=args.frames, n=args.n, seed=args.seed)
     t0 = time.perf_counter()

@@ -230,3 +230,9 @@ def test_mixamo_and_lafan1_rigs_retarget(tmp_path, rig, toe):
     motion, info = retarget(read_bvh(tmp_path / "clip.bvh"), fps=30.0)
     assert info["table"] == rig and motion.frames == 20
     assert info["error_limbs_mean"] < 0.01 and info["error_limbs_max"] < 0.03, info["error_limbs_max"]
+
+
+def test_retarget_report_of_a_folder_without_clips_says_so(tmp_path):
+    from seqprior.bvh import retarget_report
+    with pytest.raises(BVHError, match="no .bvh files"):
+        retarget_report(tmp_path)

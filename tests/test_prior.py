@@ -153,3 +153,11 @@ def test_empty_frames_get_the_root_between_their_neighbours():
     assert torch.equal(out.root_pos[0, seen[0]], m.root_pos[0, seen[0]])
     assert torch.equal(out.root_pos[1], m.root_pos[1]) and torch.equal(out.rot, m.rot)
     assert torch.equal(bridge_empty_frames(m, seen, min_frames=5).root_pos, m.root_pos)   # a 4-frame gap: kept
+
+
+def test_prior_checks_command_refuses_bad_arguments(tmp_path, capsys):
+    from seqprior.prior_checks import main
+    for argv, words in ((["--n", "0"], "at least 1"), (["--checkpoint", str(tmp_path / "none.pt")], "not found")):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2 and words in capsys.readouterr().err
