@@ -151,7 +151,7 @@ def write_output(path: Path, motion: Motion, camera: Camera, present: torch.Tens
 
 def write_preview(path: Path, motion: Motion, kp: Keypoints, camera: Camera) -> None:
     """The reconstructed skeletons projected over the input keypoints (.png sheet, .gif, .mp4)."""
-    from .render import render_overlay_frames, write_animation
+    from .render import iter_overlay_frames, sheet_times, write_animation
     pos = motion.fk()[0].detach()                                              # (P, T, J, 3) world
     pos = pos - torch.tensor([0.0, motion.camera_height or 0.0, 0.0])         # back to the camera's frame
     uv, _ = camera.project(pos)                                                # (P, T, J, 2)
@@ -161,4 +161,6 @@ def write_preview(path: Path, motion: Motion, kp: Keypoints, camera: Camera) -> 
     parents = [p + J * i if p >= 0 else -1 for i in range(motion.batch) for p in PARENTS]
     joints_uv = uv.permute(1, 0, 2, 3).reshape(T, -1, 2)
     kp2d = kp.data.permute(1, 0, 2, 3).reshape(T, -1, 3)
-    write_animation(path, render_overlay_frames(joints_uv, kp2d, camera.width, camera.height, parents), fps=motion.fps)
+    times = sheet_times(T) if path.suffix.lower() == ".png" else None         # a sheet renders only its frames
+    frames = iter_overlay_frames(joints_uv, kp2d, camera.width, camera.height, parents, times=times)
+    atomic_write(path, lambda tmp: write_animation(tmp, frames, fps=motion.fps))

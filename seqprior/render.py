@@ -5,6 +5,7 @@ Images are (H, W, 3) uint8; pixel (u, v) is column u, row v, pixel centres at in
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import struct
 import zlib
 from pathlib import Path
@@ -157,11 +158,19 @@ def view_box(points: np.ndarray, width: int, height: int, margin: float = 0.12) 
 
 
 def render_overlay_frames(joints_uv, kp, width: int, height: int, parents=PARENTS,
-                          max_side: int = 480, crop: bool = True) -> list[np.ndarray]:
+                          max_side: int = 480, crop: bool = True, times=None) -> list[np.ndarray]:
     """Projected skeleton over the input keypoints, one image per frame, scaled so the longer side is
     ``max_side`` (never enlarged more than 4 x); ``crop``: of the part of the image the person uses over
     the whole clip (``view_box``; one box for every frame, so an animation does not jump), else of the
-    whole image (never enlarged). joints_uv (T, J, 2) pixels, kp (T, K, 3) pixels + confidence (0 = missing)."""
+    whole image (never enlarged). joints_uv (T, J, 2) pixels, kp (T, K, 3) pixels + confidence (0 = missing).
+    ``times``: only these frames (the box still from the whole clip). A list; ``iter_overlay_frames``
+    yields them one at a time instead."""
+    return list(iter_overlay_frames(joints_uv, kp, width, height, parents, max_side, crop, times))
+
+
+def iter_overlay_frames(joints_uv, kp, width: int, height: int, parents=PARENTS, max_side: int = 480,
+                        crop: bool = True, times=None):
+    """``render_overlay_frames`` one frame at a time (a long clip's frames need not all be in memory)."""
     uv, kp = _np(joints_uv), _np(kp)
     if crop:
         x0, y0, w, h = view_box(np.concatenate([uv.reshape(-1, 2), kp[kp[..., 2] > 0][:, :2]]), width, height)
@@ -172,14 +181,12 @@ def render_overlay_frames(joints_uv, kp, width: int, height: int, parents=PARENT
     size = (max(int(round(h * s)), 1), max(int(round(w * s)), 1), 3)
     off = np.array([x0, y0])                                                   # image pixels -> canvas
     colors = overlay_colors(uv.shape[1])
-    frames = []
-    for t in range(len(uv)):
+    for t in (range(len(uv)) if times is None else times):
         img = np.full(size, (30, 30, 30), np.uint8)
         for x, y, c in kp[t]:
             if c > 0:
                 draw_circle(img, (np.array([x, y]) - off) * s, 3, (250, 210, 60))
-        frames.append(draw_skeleton_2d(img, (uv[t] - off) * s, parents, colors, 2))
-    return frames
+        yield draw_skeleton_2d(img, (uv[t] - off) * s, parents, colors, 2)
 
 
 def write_png(path, img: np.ndarray) -> None:
@@ -204,37 +211,88 @@ def _palette_332() -> np.ndarray:
     return np.stack([(i >> 5) * 255 // 7, ((i >> 2) & 7) * 255 // 7, (i & 3) * 255 // 3], 1).astype(np.uint8)
 
 
-def _lzw_literals(index: np.ndarray) -> bytes:
-    """GIF LZW data that uses only literal codes: a clear code every 250 pixels keeps the decoder's table
-    from outgrowing 9-bit codes, so the stream needs no dictionary and packs in numpy (larger, not slower)."""
-    clear, end, run = 256, 257, 250
-    px = index.ravel().astype(np.int64)
-    n_runs = -(-len(px) // run)
-    codes = np.full(n_runs * (run + 1), -1, np.int64)
-    slots = codes.reshape(n_runs, run + 1)
-    slots[:, 0] = clear
-    slots[:, 1:].flat[:len(px)] = px
-    codes = np.concatenate([codes[codes >= 0], [end]])
-    bits = ((codes[:, None] >> np.arange(9)) & 1).astype(np.uint8).ravel()     # LSB first, 9 bits a code
-    data = np.packbits(bits, bitorder="little").tobytes()
+def _lzw(index: np.ndarray, min_size: int = 8) -> bytes:
+    """GIF's variable-width LZW of an image's palette indices (codes of 9 to 12 bits, least significant
+    bit first, a clear code when the table is full), in 255-byte sub-blocks. A preview's dark background
+    and thin lines compress 10-50 x against literal codes."""
+    clear, end = 1 << min_size, (1 << min_size) + 1
+    data = index.ravel().tobytes()
+    out, acc, nbits, size = bytearray(), 0, 0, min_size + 1
+
+    def emit(code: int) -> None:
+        nonlocal acc, nbits
+        acc |= code << nbits
+        nbits += size
+        while nbits >= 8:
+            out.append(acc & 0xFF)
+            acc >>= 8
+            nbits -= 8
+
+    table, next_code = {}, end + 1
+    emit(clear)
+    prefix = data[0]
+    for byte in data[1:]:
+        key = prefix << 8 | byte
+        code = table.get(key)
+        if code is not None:
+            prefix = code
+            continue
+        emit(prefix)
+        if next_code < 4096:
+            table[key] = next_code
+            next_code += 1
+            if next_code > 1 << size and size < 12:   # the decoder, a code behind, widens one code later
+                size += 1
+        else:                                          # table full: start again
+            emit(clear)
+            table, next_code, size = {}, end + 1, min_size + 1
+        prefix = byte
+    emit(prefix)
+    emit(end)
+    if nbits:
+        out.append(acc & 0xFF)
+    data = bytes(out)
     blocks = b"".join(bytes([len(data[i:i + 255])]) + data[i:i + 255] for i in range(0, len(data), 255))
-    return bytes([8]) + blocks + b"\x00"                                      # min code size 8, terminator
+    return bytes([min_size]) + blocks + b"\x00"
 
 
-def write_gif(path, frames: list[np.ndarray], fps: float) -> None:
-    """Animated GIF89a (looping), colours quantised to a fixed 3-3-2 palette."""
-    H, W, _ = frames[0].shape
+def write_gif(path, frames, fps: float) -> None:
+    """Animated GIF89a (looping), colours quantised to a fixed 3-3-2 palette. ``frames``: any iterable
+    of (H, W, 3) images, written to the file as they come."""
+    frames = iter(frames)
+    first = next(frames, None)
+    if first is None:
+        raise RenderError(f"{path}: no frames to write")
+    H, W, _ = first.shape
     delay = max(int(round(100 / fps)), 2)                                     # hundredths of a second
-    out = [b"GIF89a", struct.pack("<HHBBB", W, H, 0xF7, 0, 0), _palette_332().tobytes(),
-           b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00"]                    # loop forever
-    for f in frames:
-        if f.shape != (H, W, 3):
-            raise RenderError(f"{path}: GIF frames must all be {H}x{W}x3, got {f.shape}")
-        f = f.astype(np.uint8)
-        index = (f[..., 0] >> 5).astype(np.uint8) << 5 | (f[..., 1] >> 5) << 2 | f[..., 2] >> 6
-        out += [b"\x21\xf9\x04\x00" + struct.pack("<H", delay) + b"\x00\x00",
-                b"\x2c" + struct.pack("<HHHHB", 0, 0, W, H, 0), _lzw_literals(index)]
-    Path(path).write_bytes(b"".join(out) + b"\x3b")
+    prev = None
+    with open(path, "wb") as out:
+        out.write(b"GIF89a" + struct.pack("<HHBBB", W, H, 0xF7, 0, 0) + _palette_332().tobytes()
+                  + b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00")                # loop forever
+        for f in itertools.chain([first], frames):
+            if f.shape != (H, W, 3):
+                raise RenderError(f"{path}: GIF frames must all be {H}x{W}x3, got {f.shape}")
+            f = f.astype(np.uint8)
+            index = (f[..., 0] >> 5).astype(np.uint8) << 5 | (f[..., 1] >> 5) << 2 | f[..., 2] >> 6
+            y0, y1, x0, x1 = _changed_box(prev, index)
+            # disposal 1 (keep): each frame after the first draws only the box where it differs
+            out.write(b"\x21\xf9\x04\x04" + struct.pack("<H", delay) + b"\x00\x00"
+                      + b"\x2c" + struct.pack("<HHHHB", x0, y0, x1 - x0, y1 - y0, 0)
+                      + _lzw(np.ascontiguousarray(index[y0:y1, x0:x1])))
+            prev = index
+        out.write(b"\x3b")
+
+
+def _changed_box(prev: np.ndarray | None, index: np.ndarray) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1) of the pixels where ``index`` (H, W) differs from ``prev`` (all of it for the first
+    frame; one pixel where nothing changed)."""
+    H, W = index.shape
+    if prev is None:
+        return 0, H, 0, W
+    rows, cols = np.nonzero((index != prev).any(1))[0], np.nonzero((index != prev).any(0))[0]
+    if len(rows) == 0:
+        return 0, 1, 0, 1
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 MP4_MODULES = ("imageio", "imageio_ffmpeg")
@@ -246,21 +304,29 @@ def check_animation_writer(path) -> None:
         raise RenderError(f"{path}: .mp4 needs imageio and ffmpeg (pip install imageio imageio-ffmpeg)")
 
 
-def write_animation(path, frames: list[np.ndarray], fps: float = 30.0, n_sheet: int = 6) -> None:
-    """.png: a contact sheet of ``n_sheet`` evenly spaced frames; .gif: animated GIF (no dependency);
-    .mp4: needs imageio with its ffmpeg plugin."""
+def sheet_times(T: int, n_sheet: int = 6) -> np.ndarray:
+    """The frames a .png contact sheet of a T-frame clip shows: ``n_sheet`` evenly spaced (all if fewer)."""
+    return np.linspace(0, T - 1, min(n_sheet, T)).round().astype(int)
+
+
+def write_animation(path, frames, fps: float = 30.0, n_sheet: int = 6) -> None:
+    """.png: a contact sheet of ``n_sheet`` evenly spaced frames (``sheet_times``); .gif: animated GIF
+    (no dependency); .mp4: needs imageio with its ffmpeg plugin. ``frames``: a list, or for .gif and
+    .mp4 any iterable (written as it comes)."""
     path = Path(path)
-    if not frames:
-        raise RenderError(f"{path}: no frames to write")
     ext = path.suffix.lower()
     if ext == ".png":
-        pick = np.linspace(0, len(frames) - 1, min(n_sheet, len(frames))).round().astype(int)
-        write_png(path, tile([frames[i] for i in pick], len(pick)))
+        frames = list(frames)
+        if not frames:
+            raise RenderError(f"{path}: no frames to write")
+        write_png(path, tile([frames[i] for i in sheet_times(len(frames), n_sheet)], min(n_sheet, len(frames))))
     elif ext == ".gif":
         write_gif(path, frames, fps)
     elif ext == ".mp4":
         check_animation_writer(path)
         import imageio.v2 as imageio
-        imageio.mimwrite(path, frames, fps=fps)
+        with imageio.get_writer(path, fps=fps) as writer:
+            for f in frames:
+                writer.append_data(f)
     else:
         raise RenderError(f"{path}: unsupported animation format {ext!r} (use .png, .gif or .mp4)")

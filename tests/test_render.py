@@ -117,6 +117,30 @@ def test_gif_decodes_to_quantised_frames(tmp_path):
         np.testing.assert_array_equal(np.array(gif.convert("RGB")), rd._palette_332()[index])
 
 
+def test_gif_lzw_and_changed_boxes_decode_exactly(tmp_path):
+    """Real LZW (the table fills and clears on a large noisy frame) and frames that draw only the box
+    where they changed (a dot moving on a still background, a frame that does not change) decode, by an
+    independent reader, to every frame as given."""
+    Image = pytest.importorskip("PIL.Image")
+    rng = np.random.default_rng(1)
+    bg = np.full((120, 160, 3), 30, np.uint8)
+    frames = [rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)]          # 19 200 noisy pixels
+    for k in range(4):
+        f = bg.copy()
+        f[20 + 10 * k:30 + 10 * k, 40 + 15 * k:50 + 15 * k] = (250, 210, 60)
+        frames += [f, f.copy()] if k == 2 else [f]
+    rd.write_gif(tmp_path / "c.gif", frames, fps=25)
+    gif = Image.open(tmp_path / "c.gif")
+    assert gif.n_frames == len(frames)
+    for k, f in enumerate(frames):
+        gif.seek(k)
+        f = f.astype(int)
+        index = (f[..., 0] >> 5) << 5 | (f[..., 1] >> 5) << 2 | f[..., 2] >> 6
+        np.testing.assert_array_equal(np.array(gif.convert("RGB")), rd._palette_332()[index])
+    literal = sum(f.shape[0] * f.shape[1] * 9 / 8 for f in frames)
+    assert (tmp_path / "c.gif").stat().st_size < 0.4 * literal              # the still frames cost little
+
+
 def test_overlay_draws_every_person_in_side_colours_and_the_centre_light():
     m = _motion(B=1, T=2)
     cam = Camera.from_image(640, 480)
