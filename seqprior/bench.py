@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import metrics, observations as obs
+from . import __version__, metrics, observations as obs
 from .bvh import BVHError, bvh_forward_kinematics, read_bvh
 from .camera import Camera
 from .ground import CONTACT_JOINTS, foot_clearance, foot_contacts
@@ -380,6 +380,7 @@ def _synthetic_available() -> bool:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="seqprior-bench", description="seqprior benchmark: prior vs fit")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     ap.add_argument("--bvh", default=None, help="folder of BVH clips (default ../shared/data/cmu)")
     ap.add_argument("--clips", default="", help="comma-separated substrings of clip names to keep")
     ap.add_argument("--max-seconds", type=float, default=10.0, help="seconds per clip, from its middle")

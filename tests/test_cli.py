@@ -175,3 +175,11 @@ def test_keypoints_outside_the_image_are_named_in_the_note():
     assert "100 % of the keypoints lie outside the 1080x1920 image" in note
     data[0, 0, 0, :2] = 5000.0                             # one stray keypoint of 100: not worth a word
     assert outside_image_note(kp, 1920, 1080) == ""
+
+
+def test_version(capsys):
+    import seqprior
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"seqprior-infer {seqprior.__version__}"
+    assert seqprior.__version__ != "unknown"                  # the suite runs on an installed package

@@ -6,11 +6,14 @@ import json
 import sys
 from pathlib import Path
 
+from seqprior import __version__
+
 
 def parse_args(argv=None) -> argparse.Namespace:
     from seqprior.config import PRESET_NAMES
     ap = argparse.ArgumentParser(prog="seqprior-train", description="Train the motion prior on synthetic motion "
                                  "(and your own BVH mocap with --bvh). Bad input: one line on stderr, exit 2.")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--preset", choices=PRESET_NAMES, default=None, help="named config (default: small)")
     src.add_argument("--config", type=Path, help="JSON config: {'preset': ..., 'model': {...}, 'train': {...}, ...}")

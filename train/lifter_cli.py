@@ -7,10 +7,13 @@ import json
 import sys
 from pathlib import Path
 
+from seqprior import __version__
+
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="seqprior-train-lifter", description="Train the lifter (2D -> root-relative "
                                  "3D joints) and attach it to a prior checkpoint. Bad input: one line on stderr, exit 2.")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     ap.add_argument("--config", type=Path, help="JSON: {'lifter': {...}, 'train': {...}, 'data': {...}}")
     ap.add_argument("--out", type=Path, required=True, help="run folder: last.pt, log")
     ap.add_argument("--steps", type=int, help="total training steps (overrides the config)")
