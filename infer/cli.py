@@ -1,4 +1,5 @@
-"""seqprior-infer: 2D keypoints (OpenPose folder, COCO-17 json, npz) -> 3D motion in USD (or npz/json).
+"""seqprior-infer: 2D keypoints (OpenPose or YOLO-pose folder, COCO-17 or MMPose json, npz) -> 3D motion in
+USD or BVH (or joints in npz/json).
 Thin: parses flags and calls the library. Bad input: one line on stderr, exit 2, no output file."""
 from __future__ import annotations
 
@@ -43,8 +44,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     from seqprior.checkpoint import CheckpointError
-    from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_output, parse_pitch, resolve_camera,
-                                    run_method, write_output, write_preview)
+    from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_image_size, check_output, parse_pitch,
+                                    resolve_camera, run_method, write_output, write_preview)
     from seqprior.keypoints import KeypointError, read_keypoints
     from seqprior.render import check_animation_writer
     from seqprior.training import resolve_device
@@ -59,7 +60,7 @@ def main(argv=None) -> int:
         pitch = None if args.pitch is None else parse_pitch(args.pitch)
         if args.fps is not None and not (args.fps > 0 and math.isfinite(args.fps)):
             raise InputError(f"--fps must be a positive number, got {args.fps}")
-        kp = read_keypoints(args.input, fps=args.fps)
+        kp = read_keypoints(args.input, fps=args.fps, image_size=check_image_size(args.image_size))
         camera, camera_note = resolve_camera(args.input, kp, args.image_size, args.focal, pitch)
         device = str(resolve_device(args.device))
         motion = run_method(args.method, kp, camera, args.steps, args.seed,

@@ -53,6 +53,13 @@ def outside_image_note(kp: Keypoints, width: int, height: int) -> str:
             "image: is the image size right?")
 
 
+def check_image_size(image_size) -> tuple[int, int] | None:
+    """An --image-size (W, H) given, or None; InputError if it is not positive (0 would read as unknown)."""
+    if image_size is not None and min(image_size) <= 0:
+        raise InputError(f"--image-size must be positive, got {image_size[0]} {image_size[1]}")
+    return None if image_size is None else (int(image_size[0]), int(image_size[1]))
+
+
 def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
                    pitch: float | str | None = None) -> tuple[Camera, str]:
     """Flags override camera.json (inside an INPUT folder), which overrides sizes stored in the input.
@@ -60,8 +67,7 @@ def resolve_camera(input_path: Path, kp: Keypoints, image_size=None, focal=None,
     or None: camera.json's "pitch" if it has one, else level (the contract's default; a pitch the feet
     show clearly is then only named in the note). Returns the camera and a note on its pitch (and on
     keypoints outside the image)."""
-    if image_size is not None and min(image_size) <= 0:    # given, not unknown (0 read as "not given" below)
-        raise InputError(f"--image-size must be positive, got {image_size[0]} {image_size[1]}")
+    check_image_size(image_size)
     cam = read_camera_json(input_path) if input_path.is_dir() else None
     cam = cam or {}
     width, height = image_size or (cam.get("width") or kp.width, cam.get("height") or kp.height)

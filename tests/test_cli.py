@@ -183,3 +183,19 @@ def test_version(capsys):
         main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"seqprior-infer {seqprior.__version__}"
     assert seqprior.__version__ != "unknown"                  # the suite runs on an installed package
+
+
+def test_image_size_flag_reads_normalised_coordinates(openpose_dir, tmp_path, tiny_checkpoint, capsys):
+    """Normalised 2D without a camera.json: --image-size gives the size (it was not passed to the reader)."""
+    cam = json.loads((openpose_dir / "camera.json").read_text())
+    (openpose_dir / "camera.json").unlink()
+    for f in openpose_dir.glob("*_keypoints.json"):
+        doc = json.loads(f.read_text())
+        for p in doc["people"]:
+            v = np.asarray(p["pose_keypoints_2d"], dtype=float).reshape(-1, 3)
+            v[:, :2] /= [cam["width"], cam["height"]]
+            p["pose_keypoints_2d"] = v.reshape(-1).tolist()
+        f.write_text(json.dumps(doc))
+    args = [str(openpose_dir), "-o", str(tmp_path / "o.npz"), "--checkpoint", str(tiny_checkpoint), "--steps", "1"]
+    assert main(args) == 2 and "image size is unknown" in capsys.readouterr().err
+    assert main([*args, "--image-size", str(cam["width"]), str(cam["height"]), "--focal", str(cam["focal"])]) == 0
