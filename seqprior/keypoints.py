@@ -2,8 +2,8 @@
 
 Supported inputs (see DESIGN.md, INPUT): a folder of OpenPose ``*_keypoints.json`` frame files
 (BODY_25 or COCO-18, told apart by length; optional ``camera.json``), a folder of Ultralytics YOLO-pose
-label ``.txt`` files (COCO-17, normalised), a COCO-17 result ``.json``
-(a list of detections or ``{"annotations": [...]}``), MMPose's saved predictions ``.json``
+label ``.txt`` files (COCO-17, normalised), a COCO-style result ``.json`` (a list of detections or
+``{"annotations": [...]}``; COCO-17, or Halpe-26 / 136 as AlphaPose writes them), MMPose's saved predictions ``.json``
 (``instance_info``: COCO-17, Halpe-26 or COCO-WholeBody), or a ``.npz`` with ``keypoints`` (T, K, 3) or
 (P, T, K, 3) in pixels and ``format``. Everything becomes a ``Keypoints``: (P, T, K, 3) x, y,
 confidence in pixels, one track per person, confidence 0 (and x = y = 0) where a keypoint is missing.
@@ -28,11 +28,20 @@ from .motion import source_positions
 MIN_CONFIDENCE = 0.05          # below this a keypoint counts as missing
 MIN_FPS = 1.0                  # slower input is refused when resampled (30 / fps times as many frames)
 OPENPOSE_LENGTHS = {75: "body25", 54: "coco18"}
-COCO_LENGTH = 51
-# MMPose predictions by keypoints per instance: (format, per keypoint of the format the index it is
-# read from, -1 for none). COCO-WholeBody's body and feet (its first 23) go to Halpe-26's slots.
-MMPOSE_FORMATS = {17: ("coco17", tuple(range(17))), 26: ("halpe26", tuple(range(26))),
-                  133: ("halpe26", tuple(range(17)) + (-1, -1, -1, 17, 20, 18, 21, 19, 22))}
+# COCO-style result lists and MMPose predictions by keypoints per person: (format, per keypoint of the
+# format the index it is read from, -1 for none). COCO-WholeBody's body and feet (its first 23) go to
+# Halpe-26's slots; Halpe-136 (AlphaPose) begins with Halpe-26.
+KEYPOINT_SETS = {17: ("coco17", tuple(range(17))), 26: ("halpe26", tuple(range(26))),
+                 133: ("halpe26", tuple(range(17)) + (-1, -1, -1, 17, 20, 18, 21, 19, 22)),
+                 136: ("halpe26", tuple(range(26)))}
+KEYPOINT_SET_NAMES = "17 (COCO), 26 (Halpe), 133 (COCO-WholeBody) or 136 (Halpe-136)"
+
+
+def _to_format(a: np.ndarray, K: int, where) -> tuple[np.ndarray, str]:
+    """(n, K, 3) keypoints of a ``KEYPOINT_SETS`` set -> ((n, K', 3) in its format, the format name)."""
+    fmt, slots = KEYPOINT_SETS[K]
+    a = np.where(np.array(slots)[:, None] >= 0, a[:, [max(i, 0) for i in slots]], 0.0)
+    return _as_people(a, len(slots), where), fmt
 
 
 class KeypointError(ValueError):
@@ -286,12 +295,18 @@ def _coco_detections(doc, path: Path) -> tuple[list, list | None]:
 
 
 def _read_coco_json(doc, path: Path) -> _Raw:
+    """COCO keypoint results (a list of detections, or ``{"annotations": [...]}``), also as AlphaPose
+    writes them: x, y, score triples of a ``KEYPOINT_SETS`` set; ``track_id`` (or AlphaPose's ``idx``)
+    integers on every detection are the tracks."""
     dets, image_ids = _coco_detections(doc, path)
     for i, d in enumerate(dets):
         if not isinstance(d, dict) or "image_id" not in d or not isinstance(d.get("keypoints"), list):
             raise KeypointError(path, f"detection {i} lacks image_id or a keypoints list")
-        if len(d["keypoints"]) != COCO_LENGTH:
-            raise KeypointError(path, f"detection {i} has {len(d['keypoints'])} keypoint numbers; expected 51 (COCO-17)")
+    sizes = sorted({len(d["keypoints"]) for d in dets}) or [51]           # no detection at all: COCO-17
+    if len(sizes) > 1 or sizes[0] % 3 or sizes[0] // 3 not in KEYPOINT_SETS:
+        raise KeypointError(path, f"detections with {sizes} keypoint numbers; expected x, y, score for "
+                                  f"{KEYPOINT_SET_NAMES} keypoints, the same in all")
+    K = sizes[0] // 3
     order, integer = _frame_order(image_ids or [d["image_id"] for d in dets])
     if not integer:
         dets = [{**d, "image_id": str(d["image_id"])} for d in dets]
@@ -301,9 +316,17 @@ def _read_coco_json(doc, path: Path) -> _Raw:
         if d["image_id"] not in where:
             raise KeypointError(path, f"detection for image_id {d['image_id']!r} not listed in 'images'")
         per_frame[where[d["image_id"]]].append(d)
-    tracked = bool(dets) and all(isinstance(d.get("track_id"), int) for d in dets)
-    frames = [_as_people([d["keypoints"] for d in ds], 17, path) for ds in per_frame]
-    return _Raw(frames, "coco17", ids=[[d["track_id"] for d in ds] for ds in per_frame] if tracked else None)
+    ids = [[_track_id(d) for d in ds] for ds in per_frame]
+    tracked = bool(dets) and all(i is not None for ds in ids for i in ds)
+    frames = [_to_format(_as_people([d["keypoints"] for d in ds], K, path), K, path) for ds in per_frame]
+    return _Raw([f for f, _ in frames], KEYPOINT_SETS[K][0], ids=ids if tracked else None)
+
+
+def _track_id(d: dict) -> int | None:
+    """A detection's ``track_id``, or AlphaPose's ``idx`` (an id or a one-id list), as an int, else None."""
+    v = d.get("track_id", d.get("idx"))
+    v = v[0] if isinstance(v, list) and len(v) == 1 else v
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
 
 
 def _mmpose_instance(inst, K: int, path: Path, where: str) -> np.ndarray:
@@ -338,18 +361,15 @@ def _read_mmpose_json(doc: dict, path: Path) -> _Raw:
         per_frame[where[f.get("frame_id", t) if integer else str(f.get("frame_id", t))]] += f["instances"]
     first = next((i for ds in per_frame for i in ds), None)
     K = len(first["keypoints"]) if isinstance(first, dict) and isinstance(first.get("keypoints"), list) else 17
-    if K not in MMPOSE_FORMATS:
-        raise KeypointError(path, f"MMPose instances with {K} keypoints; expected 17 (COCO), 26 (Halpe) or "
-                                  "133 (COCO-WholeBody)")
-    fmt, slots = MMPOSE_FORMATS[K]
+    if K not in KEYPOINT_SETS:
+        raise KeypointError(path, f"MMPose instances with {K} keypoints; expected {KEYPOINT_SET_NAMES}")
     frames, ids = [], []
     for t, ds in enumerate(per_frame):
         a = np.stack([_mmpose_instance(d, K, path, f"frame {order[t]}") for d in ds]) if ds else np.zeros((0, K, 3))
-        a = np.where(np.array(slots)[:, None] >= 0, a[:, [max(i, 0) for i in slots]], 0.0)
-        frames.append(_as_people(a, len(slots), path))
-        ids.append([d.get("track_id") for d in ds])
-    tracked = any(ids) and all(isinstance(i, int) for ds in ids for i in ds)
-    return _Raw(frames, fmt, ids=ids if tracked else None)
+        frames.append(_to_format(a, K, path)[0])
+        ids.append([_track_id(d) for d in ds])
+    tracked = any(ids) and all(i is not None for ds in ids for i in ds)
+    return _Raw(frames, KEYPOINT_SETS[K][0], ids=ids if tracked else None)
 
 
 def _read_json(path: Path) -> _Raw:

@@ -221,6 +221,25 @@ def test_malformed_mmpose_inputs(tmp_path):
     assert "no person" in err({"instance_info": [{"frame_id": 0, "instances": []}]})
 
 
+def test_alphapose_results_halpe_keypoints_and_idx_tracks(tmp_path):
+    """AlphaPose writes COCO-style lists: Halpe-26 (or 136, which begins with it) triples, string image
+    ids, PoseFlow's track in ``idx``."""
+    left, right = person(6, -0.5, 0.0, "halpe26"), person(6, 0.5, 0.0, "halpe26")
+    a, b = np.concatenate([left[:3], right[3:]]), np.concatenate([right[:3], left[3:]])    # they swap sides
+    dets = [{"image_id": f"{t}.jpg", "category_id": 1, "keypoints": p[t].reshape(-1).tolist(), "idx": [i]}
+            for t in range(6) for i, p in ((4, a), (9, b))[::1 - 2 * (t % 2)]]
+    (tmp_path / "ap.json").write_text(json.dumps(dets))
+    kp = read_keypoints(tmp_path / "ap.json")
+    assert kp.format == "halpe26" and kp.data.shape == (2, 6, 26, 3)
+    assert torch.allclose(kp.data[0], torch.as_tensor(a, dtype=torch.float32), atol=1e-3)      # idx 4 first
+    wide = [{**d, "keypoints": d["keypoints"] + [0.0] * 330} for d in dets]                   # Halpe-136
+    (tmp_path / "ap136.json").write_text(json.dumps(wide))
+    assert torch.allclose(read_keypoints(tmp_path / "ap136.json").data, kp.data)
+    mixed = [dets[0], {**dets[1], "keypoints": dets[1]["keypoints"][:51]}]
+    (tmp_path / "mixed.json").write_text(json.dumps(mixed))
+    assert "[51, 78]" in _error(tmp_path / "mixed.json")
+
+
 def test_npz_single_and_multi_person(tmp_path):
     arr = person(7, 0.0, 0.01, "mediapipe33")
     np.savez(tmp_path / "one.npz", keypoints=arr, format="mediapipe33", fps=25.0, width=1920, height=1080)
