@@ -37,11 +37,12 @@ KEYPOINT_SETS = {17: ("coco17", tuple(range(17))), 26: ("halpe26", tuple(range(2
 KEYPOINT_SET_NAMES = "17 (COCO), 26 (Halpe), 133 (COCO-WholeBody) or 136 (Halpe-136)"
 
 
-def _to_format(a: np.ndarray, K: int, where) -> tuple[np.ndarray, str]:
-    """(n, K, 3) keypoints of a ``KEYPOINT_SETS`` set -> ((n, K', 3) in its format, the format name)."""
-    fmt, slots = KEYPOINT_SETS[K]
-    a = np.where(np.array(slots)[:, None] >= 0, a[:, [max(i, 0) for i in slots]], 0.0)
-    return _as_people(a, len(slots), where), fmt
+def _to_format(values, K: int, where) -> np.ndarray:
+    """x, y, c numbers of n people in a ``KEYPOINT_SETS`` set of K -> (n, K', 3) in its format
+    (``_as_people``'s checks and clean-up first)."""
+    slots = np.array(KEYPOINT_SETS[K][1])
+    a = _as_people(values, K, where)
+    return np.where(slots[:, None] >= 0, a[:, slots.clip(min=0)], 0.0)
 
 
 class KeypointError(ValueError):
@@ -318,8 +319,8 @@ def _read_coco_json(doc, path: Path) -> _Raw:
         per_frame[where[d["image_id"]]].append(d)
     ids = [[_track_id(d) for d in ds] for ds in per_frame]
     tracked = bool(dets) and all(i is not None for ds in ids for i in ds)
-    frames = [_to_format(_as_people([d["keypoints"] for d in ds], K, path), K, path) for ds in per_frame]
-    return _Raw([f for f, _ in frames], KEYPOINT_SETS[K][0], ids=ids if tracked else None)
+    frames = [_to_format([d["keypoints"] for d in ds], K, path) for ds in per_frame]
+    return _Raw(frames, KEYPOINT_SETS[K][0], ids=ids if tracked else None)
 
 
 def _track_id(d: dict) -> int | None:
@@ -366,7 +367,7 @@ def _read_mmpose_json(doc: dict, path: Path) -> _Raw:
     frames, ids = [], []
     for t, ds in enumerate(per_frame):
         a = np.stack([_mmpose_instance(d, K, path, f"frame {order[t]}") for d in ds]) if ds else np.zeros((0, K, 3))
-        frames.append(_to_format(a, K, path)[0])
+        frames.append(_to_format(a, K, path))
         ids.append([_track_id(d) for d in ds])
     tracked = any(ids) and all(i is not None for ds in ids for i in ds)
     return _Raw(frames, KEYPOINT_SETS[K][0], ids=ids if tracked else None)
