@@ -88,9 +88,20 @@ def bvh_paths(path, persons: int) -> list[Path]:
     return [path.with_name(f"{path.stem}_{p:0{width}d}{path.suffix}") for p in range(persons)]
 
 
+class BVHExportError(ValueError):
+    """A motion or path that cannot be written as BVH; one line."""
+
+
 def write_bvh(path, motion: Motion) -> list[Path]:
     """Every person's BVH (``bvh_paths``), each written atomically; on a failure none of this call's
-    files is left behind. Returns the files."""
+    files is left behind. Returns the files. Raises BVHExportError for an empty motion, a frame rate
+    that is not positive or a missing folder."""
+    path = Path(path)
+    if motion.frames < 1 or not motion.fps > 0:
+        raise BVHExportError(f"BVH export: need at least one frame and fps > 0, got T={motion.frames}, "
+                             f"fps={motion.fps}")
+    if not path.parent.is_dir():
+        raise BVHExportError(f"{path}: output folder {path.parent} does not exist")
     paths, done = bvh_paths(path, motion.batch), []
     try:
         for b, p in enumerate(paths):

@@ -67,3 +67,12 @@ def test_save_bvh_writes_one_file_per_person_and_nothing_on_failure(tmp_path, mo
     with pytest.raises(RuntimeError):
         motion.save_bvh(tmp_path / "bad.bvh")
     assert calls == [0, 1] and not list(tmp_path.glob("bad*")) and not list(tmp_path.glob(".*tmp*"))
+
+
+def test_write_bvh_refuses_what_it_cannot_write(tmp_path):
+    from seqprior.bvh_export import BVHExportError
+    with pytest.raises(BVHExportError, match="fps > 0"):
+        _motion(B=1, fps=0.0).save_bvh(tmp_path / "a.bvh")
+    with pytest.raises(BVHExportError, match="does not exist"):
+        _motion(B=1).save_bvh(tmp_path / "no" / "a.bvh")
+    assert not list(tmp_path.iterdir())
