@@ -3,8 +3,9 @@
 Supported inputs (see DESIGN.md, INPUT): a folder of OpenPose ``*_keypoints.json`` frame files
 (BODY_25 or COCO-18, told apart by length; optional ``camera.json``), a folder of Ultralytics YOLO-pose
 label ``.txt`` files (COCO-17, normalised), a COCO-style result ``.json`` (a list of detections or
-``{"annotations": [...]}``; COCO-17, or Halpe-26 / 136 as AlphaPose writes them), MMPose's saved predictions ``.json``
-(``instance_info``: COCO-17, Halpe-26 or COCO-WholeBody), or a ``.npz`` with ``keypoints`` (T, K, 3) or
+``{"annotations": [...]}``; COCO-17, or Halpe-26 / 136 as AlphaPose writes them), MMPose's saved
+predictions ``.json`` (``instance_info``, or MMPoseInferencer's list of frames or of one image's
+instances; COCO-17, Halpe-26 or COCO-WholeBody), or a ``.npz`` with ``keypoints`` (T, K, 3) or
 (P, T, K, 3) in pixels and ``format``. Everything becomes a ``Keypoints``: (P, T, K, 3) x, y,
 confidence in pixels, one track per person, confidence 0 (and x = y = 0) where a keypoint is missing.
 Every malformed input raises ``KeypointError`` with one line naming the file and the problem.
@@ -377,6 +378,10 @@ def _read_json(path: Path) -> _Raw:
     doc = _load_json(path)
     if isinstance(doc, dict) and "instance_info" in doc:
         return _read_mmpose_json(doc, path)
+    # MMPoseInferencer's pred_out_dir: a video's [{"frame_id", "instances"}, ...] or an image's instances
+    if isinstance(doc, list) and doc and all(isinstance(d, dict) for d in doc) and \
+            (all("instances" in d for d in doc) or all("keypoint_scores" in d for d in doc)):
+        return _read_mmpose_json({"instance_info": doc}, path)
     if isinstance(doc, dict) and "people" in doc:
         raise KeypointError(path, "one OpenPose frame file: pass the folder that holds the clip's frames")
     return _read_coco_json(doc, path)

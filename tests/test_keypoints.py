@@ -185,11 +185,16 @@ def test_mmpose_predictions_video_and_image(tmp_path):
     # Halpe-26 fills every canonical BODY_25 slot, the same values as BODY_25 keypoints would
     ref = person(1, 0.5, 0.0, "body25")
     assert torch.allclose(kp.canonical()[0, 0], torch.as_tensor(ref[0], dtype=torch.float32), atol=1e-3)
+    # MMPoseInferencer (pred_out_dir) writes the list of frames itself, without instance_info
+    (tmp_path / "inf.json").write_text(json.dumps(info))
+    assert torch.equal(read_keypoints(tmp_path / "inf.json").data, kp.data)
     # one image: instance_info is the list of instances; COCO-17 models give 17 keypoints
     c = person(1, 0.0, 0.0, "coco17")
     (tmp_path / "i.json").write_text(json.dumps({"instance_info": [_mmpose_instance(c, 0)]}))
     kp = read_keypoints(tmp_path / "i.json")
     assert kp.format == "coco17" and torch.allclose(kp.data[0], torch.as_tensor(c, dtype=torch.float32))
+    (tmp_path / "img.json").write_text(json.dumps([_mmpose_instance(c, 0)]))         # MMPoseInferencer, one image
+    assert torch.equal(read_keypoints(tmp_path / "img.json").data, kp.data)
 
 
 def test_mmpose_wholebody_reads_body_and_feet_and_track_ids(tmp_path):
