@@ -476,3 +476,11 @@ def test_mirror_canonical_swaps_partners_negates_x_and_is_an_involution():
     assert torch.equal(mirror_canonical(m), x)
     left, right = CANONICAL.names.index("LElbow"), CANONICAL.names.index("RElbow")
     assert torch.equal(m[..., left, 0], -x[..., right, 0]) and torch.equal(m[..., left, 1:], x[..., right, 1:])
+
+
+def test_halpe_head_keypoint_is_the_top_of_the_head():
+    from seqprior.skeleton import SKELETON
+    f = load_format("halpe26")
+    head = f.names.index("head")
+    assert f.joints[head] == JOINT_NAMES.index("head") and f.offsets[head] == (0.0, SKELETON.head_top, 0.0)
+    assert f.slots[head] == -1                                 # no BODY_25 counterpart: the prior never sees it
