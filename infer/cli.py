@@ -67,8 +67,13 @@ def main(argv=None) -> int:
                             str(args.checkpoint) if args.checkpoint else None, device)
         written = write_output(args.output, motion, camera, kp.present())
         if args.preview:
-            write_preview(args.preview, motion, kp, camera)
-    except (InputError, KeypointError, CheckpointError, ValueError) as e:
+            try:
+                write_preview(args.preview, motion, kp, camera)
+            except BaseException:              # no output without its preview: nothing half done is left
+                for path in written:
+                    path.unlink(missing_ok=True)
+                raise
+    except (InputError, KeypointError, CheckpointError, ValueError, OSError) as e:
         print(f"seqprior-infer: error: {e}", file=sys.stderr)
         return 2
     secs = time.time() - t0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,10 @@ def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES, what: 
         raise InputError(f"{path}: output folder {path.parent} does not exist")
     if path.is_dir():
         raise InputError(f"{path}: output is a folder, not a file")
+    try:                                   # a folder we cannot write to fails now, not after the work
+        tempfile.TemporaryFile(dir=path.parent).close()
+    except OSError as e:
+        raise InputError(f"{path}: cannot write in {path.parent} ({e.strerror or e})") from None
 
 
 def step_count(method: str, steps: int | None) -> int:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from .camera import Camera
 from .files import atomic_write
@@ -266,7 +266,11 @@ def write_usd(path, motion: Motion, camera: Camera | None = None, names: list[st
     stage = build_stage(motion, camera, names, present=present)
 
     def export(tmp: Path) -> None:
-        if not stage.GetRootLayer().Export(str(tmp)):
+        try:
+            ok = stage.GetRootLayer().Export(str(tmp))
+        except Tf.ErrorException:           # USD raises where it cannot open the file
+            ok = False
+        if not ok:
             raise USDExportError(f"{path}: USD could not write the file")
     atomic_write(path, export)
 

@@ -62,7 +62,7 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
                                      "bad_preview", "bad_pitch", "bad_size", "out_is_folder", "mp4_no_writer",
-                                     "fps_inf", "seed_too_big"])
+                                     "fps_inf", "seed_too_big", "out_unwritable", "preview_fails"])
 def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint, monkeypatch):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
@@ -84,6 +84,19 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         extra = ["--pitch", "down"]
     elif problem == "fps_inf":
         extra = ["--fps", "inf"]
+    elif problem == "out_unwritable":               # found before any work
+        import seqprior.inference as inf
+
+        def refuse(**kw):
+            raise PermissionError(13, "Permission denied")
+        monkeypatch.setattr(inf.tempfile, "TemporaryFile", refuse)
+    elif problem == "preview_fails":                # after the USD was written: it goes too
+        import seqprior.inference as inf
+
+        def full(*a, **kw):
+            raise OSError(28, "No space left on device")
+        monkeypatch.setattr(inf, "write_preview", full)
+        extra = ["--preview", str(tmp_path / "preview.png")]
     elif problem == "seed_too_big":
         extra = ["--seed", str(2**64)]
     elif problem == "bad_preview":
@@ -99,11 +112,15 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         extra = ["--preview", str(tmp_path / "preview.mp4")]
     code = main([str(inp), "-o", str(out), "--checkpoint", str(tiny_checkpoint), *extra])
     err = capsys.readouterr().err.strip()
+    if problem == "preview_fails":                  # after the work: the progress line came first
+        err = err.splitlines()[-1]
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
     if problem == "bad_size":
         assert "--image-size must be positive" in err, err
     if problem in ("fps_inf", "seed_too_big"):
         assert ("--fps" if problem == "fps_inf" else "seed must be between") in err, err
+    if problem in ("out_unwritable", "preview_fails"):
+        assert ("cannot write" if problem == "out_unwritable" else "No space left") in err, err
     if problem == "out_is_folder":
         assert "is a folder" in err and out.is_dir() and not list(out.iterdir()), err
     else:
