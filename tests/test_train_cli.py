@@ -120,3 +120,16 @@ def test_config_values_of_the_wrong_kind_exit_2_naming_the_field(cli, doc, words
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("cli", [train_cli, lifter_cli])
+def test_train_clis_refuse_a_run_folder_they_cannot_write(cli, tmp_path, capsys, monkeypatch):
+    import train
+
+    def refuse(**kw):
+        raise PermissionError(13, "Permission denied")
+    monkeypatch.setattr(train.tempfile, "TemporaryFile", refuse)
+    args = ["--preset", "tiny"] if cli is train_cli else []
+    assert cli.main([*args, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot write the run folder" in err[0] and not (tmp_path / "run").exists()
