@@ -13,6 +13,7 @@ import json
 import math
 import resource
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -416,6 +417,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         ap.error(f"--max-seconds must be positive, got {args.max_seconds}")
     if args.threads is not None and args.threads < 1:
         ap.error(f"--threads must be at least 1, got {args.threads}")
+    out = Path(args.out)
+    base = next(p for p in (out, *out.resolve().parents) if p.exists())    # what exists of the path
+    try:                                       # fail now, not after a run of half an hour
+        if out.exists() and not out.is_dir():
+            raise NotADirectoryError(20, "not a folder")
+        tempfile.TemporaryFile(dir=base).close()
+    except OSError as e:
+        ap.error(f"--out {args.out}: cannot write results there ({e.strerror or e})")
     if not args.fps > 0:
         ap.error(f"--fps must be positive, got {args.fps}")
     if not 0 < args.camera_height[0] <= args.camera_height[1]:

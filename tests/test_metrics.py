@@ -141,7 +141,8 @@ def test_evaluate_case_scores_a_perfect_method():
 @pytest.mark.parametrize("argv", [["--steps-list", "0,5"], ["--steps-list", "x"], ["--fps", "0"],
                                   ["--bvh", "no/such/dir"], ["--checkpoint", "no/such.pt"],
                                   ["--scenarios", "clean,rain"],
-                                  ["--methods", "prior,magic"], ["--max-seconds", "0"], ["--threads", "0"]])
+                                  ["--methods", "prior,magic"], ["--max-seconds", "0"], ["--threads", "0"],
+                                  ["--out", "/proc/bench_out"], ["--out", __file__]])
 def test_bench_refuses_bad_arguments(argv, capsys):
     from seqprior import bench
     with pytest.raises(SystemExit) as e:
