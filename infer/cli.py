@@ -12,15 +12,16 @@ from pathlib import Path
 
 from seqprior import __version__
 
-DESCRIPTION = ("2D keypoints (OpenPose or YOLO-pose label folder, COCO-17 or MMPose .json, .npz) -> 3D skeletal "
-               "motion in USD or BVH, or joint positions in .npz / .json. Bad input: one line on stderr, exit 2, and "
-               "no output file.")
+DESCRIPTION = ("2D keypoints (OpenPose or YOLO-pose label folder, COCO, AlphaPose or MMPose .json, .npz) -> 3D "
+               "skeletal motion in USD or BVH, or joint positions in .npz / .json. Bad input: one line on stderr, "
+               "exit 2, and no output file.")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="seqprior-infer", description=DESCRIPTION)
     ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    ap.add_argument("input", type=Path, help="OpenPose or YOLO-pose label folder, COCO-17 or MMPose .json, or .npz")
+    ap.add_argument("input", type=Path,
+                    help="OpenPose or YOLO-pose label folder, COCO, AlphaPose or MMPose .json, or .npz")
     ap.add_argument("-o", "--output", type=Path, required=True, help="OUT.usda|.usd|.usdc|.npz|.json|.bvh")
     ap.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"),
                     help="image size in pixels (default: camera.json's, else the input's own)")
