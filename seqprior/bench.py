@@ -13,7 +13,6 @@ import json
 import math
 import resource
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,6 +24,7 @@ from torch import Tensor
 
 from . import __version__, metrics, observations as obs
 from .bvh import BVHError, bvh_forward_kinematics, read_bvh
+from .files import check_writable
 from .camera import Camera
 from .ground import CONTACT_JOINTS, foot_clearance, foot_contacts
 from .keypoint_formats import CANONICAL, convention_shifts, load_format, marker_positions
@@ -417,12 +417,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         ap.error(f"--max-seconds must be positive, got {args.max_seconds}")
     if args.threads is not None and args.threads < 1:
         ap.error(f"--threads must be at least 1, got {args.threads}")
-    out = Path(args.out)
-    base = next(p for p in (out, *out.resolve().parents) if p.exists())    # what exists of the path
     try:                                       # fail now, not after a run of half an hour
-        if out.exists() and not out.is_dir():
+        if Path(args.out).exists() and not Path(args.out).is_dir():
             raise NotADirectoryError(20, "not a folder")
-        tempfile.TemporaryFile(dir=base).close()
+        check_writable(args.out)
     except OSError as e:
         ap.error(f"--out {args.out}: cannot write results there ({e.strerror or e})")
     if not args.fps > 0:

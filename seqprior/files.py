@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 import uuid
 from pathlib import Path
 from typing import Callable
@@ -19,3 +20,12 @@ def atomic_write(path: str | Path, write: Callable[[Path], object]) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def check_writable(path: str | Path) -> Path:
+    """Before any work: a file can be made in folder ``path``, or, where it does not exist yet, in the
+    nearest of its parents that does (where it would be made). Returns that folder; raises OSError."""
+    path = Path(path)
+    base = next(p for p in (path, *path.resolve().parents) if p.exists())
+    tempfile.TemporaryFile(dir=base).close()
+    return base

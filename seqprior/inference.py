@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .camera import Camera
-from .files import atomic_write
+from .files import atomic_write, check_writable
 from .keypoints import Keypoints, read_camera_json
 from .motion import Motion
 from .skeleton import PARENTS
@@ -106,7 +105,7 @@ def check_output(path: Path, suffixes: tuple[str, ...] = OUTPUT_SUFFIXES, what: 
     if path.is_dir():
         raise InputError(f"{path}: output is a folder, not a file")
     try:                                   # a folder we cannot write to fails now, not after the work
-        tempfile.TemporaryFile(dir=path.parent).close()
+        check_writable(path.parent)
     except OSError as e:
         raise InputError(f"{path}: cannot write in {path.parent} ({e.strerror or e})") from None
 

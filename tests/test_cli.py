@@ -85,11 +85,11 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
     elif problem == "fps_inf":
         extra = ["--fps", "inf"]
     elif problem == "out_unwritable":               # found before any work
-        import seqprior.inference as inf
+        import seqprior.files
 
         def refuse(**kw):
             raise PermissionError(13, "Permission denied")
-        monkeypatch.setattr(inf.tempfile, "TemporaryFile", refuse)
+        monkeypatch.setattr(seqprior.files.tempfile, "TemporaryFile", refuse)
     elif problem == "preview_fails":                # after the USD was written: it goes too
         import seqprior.inference as inf
 

@@ -124,11 +124,11 @@ def test_config_values_of_the_wrong_kind_exit_2_naming_the_field(cli, doc, words
 
 @pytest.mark.parametrize("cli", [train_cli, lifter_cli])
 def test_train_clis_refuse_a_run_folder_they_cannot_write(cli, tmp_path, capsys, monkeypatch):
-    import train
+    import seqprior.files
 
     def refuse(**kw):
         raise PermissionError(13, "Permission denied")
-    monkeypatch.setattr(train.tempfile, "TemporaryFile", refuse)
+    monkeypatch.setattr(seqprior.files.tempfile, "TemporaryFile", refuse)
     args = ["--preset", "tiny"] if cli is train_cli else []
     assert cli.main([*args, "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
