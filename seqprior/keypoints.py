@@ -215,16 +215,30 @@ def _read_openpose_folder(folder: Path) -> _Raw:
     K = load_format(fmt).num_keypoints
     frames = [_as_people(flat, K, f) for flat, f in zip(flats, files)]
     cam = read_camera_json(folder) or {}
-    tracked = any(ids) and all(i is not None for ds in ids for i in ds)          # OpenPose --tracking
-    return _Raw(frames, fmt, ids=ids if tracked else None, fps=cam.get("fps"), width=cam.get("width"),
+    return _Raw(frames, fmt, ids=_if_tracked(ids), fps=cam.get("fps"), width=cam.get("width"),
                 height=cam.get("height"))
 
 
-def _openpose_id(person) -> int | None:
-    """OpenPose's ``person_id`` ([id] or id; -1 without --tracking) -> the id, or None where untracked."""
-    v = person.get("person_id") if isinstance(person, dict) else None
+def _int_id(v) -> int | None:
+    """A track id as readers write it (an int, or a list of one) -> the int, else None."""
     v = v[0] if isinstance(v, list) and len(v) == 1 else v
-    return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
+
+
+def _openpose_id(person) -> int | None:
+    """OpenPose's ``person_id`` ([id]; -1 without --tracking) -> the id, or None where untracked."""
+    v = _int_id(person.get("person_id")) if isinstance(person, dict) else None
+    return v if v is not None and v >= 0 else None
+
+
+def _track_id(d: dict) -> int | None:
+    """A detection's ``track_id``, or AlphaPose's ``idx``, as an int, else None."""
+    return _int_id(d.get("track_id", d.get("idx")))
+
+
+def _if_tracked(ids: list[list]) -> list[list] | None:
+    """Per-frame ids of every detection, if every detection has one (the input is tracked), else None."""
+    return ids if any(ids) and all(i is not None for ds in ids for i in ds) else None
 
 
 YOLO_LENGTHS = {5 + 17 * 3: True, 5 + 17 * 2: False}   # class, box, 17 keypoints: with / without confidence
@@ -270,9 +284,8 @@ def _read_yolo_folder(folder: Path) -> _Raw:
                 rows[t].append(kp)
                 ids[t].append(track)
     frames = [_as_people(np.stack(r), 17, folder) if r else np.zeros((0, 17, 3)) for r in rows]
-    tracked = any(ids) and all(i is not None for ds in ids for i in ds)
     cam = read_camera_json(folder) or {}
-    return _Raw(frames, "coco17", ids=ids if tracked else None, fps=cam.get("fps"), width=cam.get("width"),
+    return _Raw(frames, "coco17", ids=_if_tracked(ids), fps=cam.get("fps"), width=cam.get("width"),
                 height=cam.get("height"), unit=True)
 
 
@@ -318,17 +331,8 @@ def _read_coco_json(doc, path: Path) -> _Raw:
         if d["image_id"] not in where:
             raise KeypointError(path, f"detection for image_id {d['image_id']!r} not listed in 'images'")
         per_frame[where[d["image_id"]]].append(d)
-    ids = [[_track_id(d) for d in ds] for ds in per_frame]
-    tracked = bool(dets) and all(i is not None for ds in ids for i in ds)
     frames = [_to_format([d["keypoints"] for d in ds], K, path) for ds in per_frame]
-    return _Raw(frames, KEYPOINT_SETS[K][0], ids=ids if tracked else None)
-
-
-def _track_id(d: dict) -> int | None:
-    """A detection's ``track_id``, or AlphaPose's ``idx`` (an id or a one-id list), as an int, else None."""
-    v = d.get("track_id", d.get("idx"))
-    v = v[0] if isinstance(v, list) and len(v) == 1 else v
-    return v if isinstance(v, int) and not isinstance(v, bool) else None
+    return _Raw(frames, KEYPOINT_SETS[K][0], ids=_if_tracked([[_track_id(d) for d in ds] for ds in per_frame]))
 
 
 def _mmpose_instance(inst, K: int, path: Path, where: str) -> np.ndarray:
@@ -370,8 +374,7 @@ def _read_mmpose_json(doc: dict, path: Path) -> _Raw:
         a = np.stack([_mmpose_instance(d, K, path, f"frame {order[t]}") for d in ds]) if ds else np.zeros((0, K, 3))
         frames.append(_to_format(a, K, path))
         ids.append([_track_id(d) for d in ds])
-    tracked = any(ids) and all(i is not None for ds in ids for i in ds)
-    return _Raw(frames, KEYPOINT_SETS[K][0], ids=ids if tracked else None)
+    return _Raw(frames, KEYPOINT_SETS[K][0], ids=_if_tracked(ids))
 
 
 def _read_json(path: Path) -> _Raw:
