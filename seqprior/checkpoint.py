@@ -37,6 +37,17 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
     return ck
 
 
+def require_prior(ck: dict, path) -> dict:
+    """A loaded checkpoint's config if it holds a prior (model config, weights, feature statistics),
+    else CheckpointError naming what it is."""
+    config = ck.get("config") if isinstance(ck.get("config"), dict) else {}
+    if "model" not in config or not (ck.get("ema") or ck.get("model")) or "stats" not in ck:
+        what = " but a lifter run's (attach it to a prior: seqprior-train-lifter --attach)" if "lifter" in config \
+            else ""
+        raise CheckpointError(f"{path}: not a prior checkpoint{what}")
+    return config
+
+
 def export_weights(src: str | Path, dst: str | Path, half: bool = True) -> int:
     """A small inference checkpoint from a training one: EMA weights (fp16 if ``half``), config, stats,
     step and validation history; no optimiser. Returns the file size in bytes."""

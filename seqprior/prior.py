@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from .camera import Camera
-from .checkpoint import CheckpointError, load_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, require_prior
 from .cleanup import close_seams, lock_feet, plant_feet
 from .diffusion import DiffusionConfig, as_generator, ddim_sample, sample_times, with_inpainting
 from .lifter import Lifter, load_lifter
@@ -32,17 +32,6 @@ def _ticking(denoiser):
         tick()
         return out
     return wrapped
-
-
-def require_prior(ck: dict, path) -> dict:
-    """A loaded checkpoint's config if it holds a prior (model config, weights, feature statistics),
-    else CheckpointError naming what it is."""
-    config = ck.get("config") if isinstance(ck.get("config"), dict) else {}
-    if "model" not in config or not (ck.get("ema") or ck.get("model")) or "stats" not in ck:
-        what = " but a lifter run's (attach it to a prior: seqprior-train-lifter --attach)" if "lifter" in config \
-            else ""
-        raise CheckpointError(f"{path}: not a prior checkpoint{what}")
-    return config
 
 
 class Prior:

@@ -12,14 +12,13 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from .checkpoint import load_checkpoint, save_checkpoint
+from .checkpoint import load_checkpoint, require_prior, save_checkpoint
 from .config import Preset
 from .diffusion import ddim_sample, q_sample, sample_times, training_times
 from .losses import fk_features, total_loss
 from .masks import sample_known_masks
 from .model import Denoiser
 from .motion import FeatureStats
-from .prior import require_prior
 from .progress import Progress
 
 
@@ -141,8 +140,7 @@ class Trainer:
         """Fine-tuning: weights, EMA and normalisation from another run's checkpoint (same model
         config); optimiser, step and data stream start fresh under this run's config."""
         ck = load_checkpoint(path, map_location=self.device)
-        require_prior(ck, path)
-        if ck["config"]["model"] != self.p.to_dict()["model"]:
+        if require_prior(ck, path)["model"] != self.p.to_dict()["model"]:
             raise ValueError(f"{path}: --init needs a checkpoint with the same model config as this run")
         ema = ck["ema"]                      # an exported checkpoint has only the EMA weights
         self.model.load_state_dict(ck.get("model", ema))

@@ -29,8 +29,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     from dataclasses import replace
-    from seqprior.checkpoint import CheckpointError, load_checkpoint
-    from seqprior.prior import require_prior
+    from seqprior.checkpoint import CheckpointError, load_checkpoint, require_prior
     from seqprior.lifter_training import LifterRun, LifterTrainer, attach_lifter, load_lifter_run
     from train import check_run_paths
     try:
