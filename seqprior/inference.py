@@ -46,11 +46,13 @@ def outside_image_note(kp: Keypoints, width: int, height: int) -> str:
     the principal point and the rays with it)."""
     pts = kp.data[kp.data[..., 2] > 0][:, :2]                                  # (N, 2) pixels
     size = torch.tensor([float(width), float(height)])
-    out = ((pts < -OUTSIDE_MARGIN * size) | (pts > (1 + OUTSIDE_MARGIN) * size)).any(-1)
-    if len(pts) == 0 or out.float().mean() <= OUTSIDE_SHARE:
+    if len(pts) == 0:
         return ""
-    return (f"; warning: {100 * out.float().mean():.0f} % of the keypoints lie outside the {width}x{height} "
-            "image: is the image size right?")
+    share = float(((pts < -OUTSIDE_MARGIN * size) | (pts > (1 + OUTSIDE_MARGIN) * size)).any(-1).float().mean())
+    if share <= OUTSIDE_SHARE:
+        return ""
+    return (f"; warning: {100 * share:.0f} % of the keypoints lie outside the {width}x{height} image: is the "
+            "image size right?")
 
 
 def check_image_size(image_size) -> tuple[int, int] | None:
