@@ -289,7 +289,8 @@ def _changed_box(prev: np.ndarray | None, index: np.ndarray) -> tuple[int, int, 
     H, W = index.shape
     if prev is None:
         return 0, H, 0, W
-    rows, cols = np.nonzero((index != prev).any(1))[0], np.nonzero((index != prev).any(0))[0]
+    changed = index != prev
+    rows, cols = np.nonzero(changed.any(1))[0], np.nonzero(changed.any(0))[0]
     if len(rows) == 0:
         return 0, 1, 0, 1
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
