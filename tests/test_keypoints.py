@@ -26,6 +26,14 @@ def person(T: int, x0: float, vx: float, fmt: str = "body25", size: float = 1.0,
     return torch.cat([uv, torch.full((T, f.num_keypoints, 1), 0.9)], -1).numpy()
 
 
+def swapping_pair(T: int, fmt: str = "body25") -> tuple[np.ndarray, np.ndarray]:
+    """Two people who trade sides halfway through a T-frame clip (a tracker by position would follow the
+    sides, not the people). -> (a, b), each (T, K, 3)."""
+    left, right = person(T, -0.5, 0.0, fmt), person(T, 0.5, 0.0, fmt)
+    k = T // 2
+    return np.concatenate([left[:k], right[k:]]), np.concatenate([right[:k], left[k:]])
+
+
 def kp_of(arr: np.ndarray, fmt: str) -> Keypoints:
     data = torch.as_tensor(arr, dtype=torch.float32)
     return Keypoints(data if data.dim() == 4 else data[None], fmt, 30.0, 1920, 1080, "test")
@@ -229,8 +237,7 @@ def test_malformed_mmpose_inputs(tmp_path):
 def test_alphapose_results_halpe_keypoints_and_idx_tracks(tmp_path):
     """AlphaPose writes COCO-style lists: Halpe-26 (or 136, which begins with it) triples, string image
     ids, PoseFlow's track in ``idx``."""
-    left, right = person(6, -0.5, 0.0, "halpe26"), person(6, 0.5, 0.0, "halpe26")
-    a, b = np.concatenate([left[:3], right[3:]]), np.concatenate([right[:3], left[3:]])    # they swap sides
+    a, b = swapping_pair(6, "halpe26")
     dets = [{"image_id": f"{t}.jpg", "category_id": 1, "keypoints": p[t].reshape(-1).tolist(), "idx": [i]}
             for t in range(6) for i, p in ((4, a), (9, b))[::1 - 2 * (t % 2)]]
     (tmp_path / "ap.json").write_text(json.dumps(dets))
@@ -314,9 +321,7 @@ def test_present_spans_first_to_last_detection():
 
 def test_openpose_person_ids_are_the_tracks(tmp_path):
     """OpenPose --tracking writes person_id: the tracks follow it, even where people swap places."""
-    left, right = person(12, -0.5, 0.0), person(12, 0.5, 0.0)
-    a = np.concatenate([left[:6], right[6:]])                # a and b swap sides at frame 6
-    b = np.concatenate([right[:6], left[6:]])
+    a, b = swapping_pair(12)
     (tmp_path / "t").mkdir()
     for t in range(12):
         people = [{"person_id": [i], "pose_keypoints_2d": p[t].reshape(-1).tolist()} for i, p in ((7, a), (3, b))]
@@ -355,8 +360,8 @@ def test_yolo_pose_label_folder(tmp_path, conf, extra):
 
 
 def test_yolo_track_ids_and_bad_lines(tmp_path):
+    a, b = swapping_pair(6, "coco17")
     left, right = person(6, -0.5, 0.0, "coco17"), person(6, 0.5, 0.0, "coco17")
-    a, b = np.concatenate([left[:3], right[3:]]), np.concatenate([right[:3], left[3:]])    # they swap sides
     (tmp_path / "t").mkdir()
     for t in range(6):
         lines = [_yolo_line(a, t, extra=(0.9, 7)), _yolo_line(b, t, extra=(0.9, 3))][::1 - 2 * (t % 2)]
