@@ -109,6 +109,9 @@ class FitConfig:
     keep_detail: bool = False                   # with an init: the keyframes' changes are spread onto
                                                 # the init's every frame (``correction_from_keyframes``)
                                                 # instead of interpolating the keyframes themselves
+    swap_ratio: float = 0.0                     # > 0, with an init: keyframes whose 2D the init's placed poses
+                                                # explain with left and right traded (``swapped_back``) at
+                                                # most this fraction of the error as given are traded back
     fps: float | None = 30.0                    # solve at this frame rate, the input resampled to it and
                                                 # the result back (the stride, smoothing and weights were
                                                 # tuned at 30 fps); None: at the input's
@@ -318,6 +321,39 @@ def _body_markers(local: Tensor, scales: Tensor, fmt: KeypointFormat) -> Tensor:
     """Markers of a body pose with the root at the origin. local (B, 22, 3, 3), scales (B, 4) -> (B, K, 3)."""
     pos, glob = forward_kinematics(local.new_zeros(local.shape[0], 3), local, scaled_offsets(scales))
     return marker_positions(pos, glob, fmt, scales[:, 0])
+
+
+LEG_JOINTS = tuple(j for j, n in enumerate(JOINT_NAMES) if n.split("_")[-1] in ("hip", "knee", "ankle", "foot"))
+
+
+def mirror_permutations(fmt: KeypointFormat) -> list[list[int]]:
+    """The left/right confusions a detector makes, as keypoint permutations of ``fmt``: every keypoint
+    with its mirror, and the legs' alone (side views)."""
+    legs = [fmt.flip[k] if fmt.joints[k] in LEG_JOINTS else k for k in range(len(fmt.flip))]
+    return [list(fmt.flip), legs]
+
+
+def swapped_back(kp: Tensor, fmt: KeypointFormat, cam: Camera, motion: Motion, sigma_px: Tensor,
+                 ratio: float, min_gain: float = 2.0) -> Tensor:
+    """The 2D of the frames that ``motion`` (gravity-view, placed) explains with left and right traded
+    (``mirror_permutations``) at ``ratio`` times the robust error as given or less, and better by
+    ``min_gain`` or more (two keypoints far off: before the refinement the error as given is of that
+    order in every frame), traded back. A detector's swaps cost in a per-frame fit to the 2D, while a
+    regressor over time (the lifter) reads the pose through a few of them, so its poses can judge.
+    kp (B, T, K, 3) pixels + confidence -> (B, T, K, 3)."""
+    T = motion.frames
+    with torch.no_grad():
+        pos, glob = motion.fk()
+        markers = marker_positions(pos, glob, fmt, motion.scales[:, :1].expand(-1, T))
+        given = reprojection(markers, kp, cam, sigma_px)                           # (B, T)
+        best, best_err = kp, given
+        for perm in mirror_permutations(fmt):
+            alt = kp[..., perm, :]
+            err = reprojection(markers, alt, cam, sigma_px)
+            take = (err <= ratio * given) & (given - err >= min_gain) & (err < best_err)
+            best = torch.where(take[..., None, None], alt, best)
+            best_err = torch.where(take, err, best_err)
+    return best
 
 
 def group_chains(init: Motion, fmt: KeypointFormat) -> tuple[Tensor, Tensor]:
@@ -540,6 +576,8 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         shift, scales = fit_offset(obs, fmt, cam, cfg, init, sigma_px)
         start = replace(init, root_pos=init.root_pos + shift, scales=scales)
         anchor = start
+        if cfg.swap_ratio > 0:
+            obs = swapped_back(obs, fmt, cam, start, sigma_px, cfg.swap_ratio)
     anchor_weight, targets = _per_frame_at(anchor_weight, targets, idx)
     gv = fit_coarse_to_fine(obs, fmt, cam, cfg, fps_k, start, anchor, anchor_weight, targets, sigma_px)
     # linear interpolation kinks at every keyframe: stride - 1 more smoothing passes take them out

@@ -76,6 +76,12 @@ class ReconstructConfig:
                                      # 12 held-out segments, four scenarios: 0.06 / 0.085 / 0.12 m, mean PA
                                      # 47.3 / 47.2 / 48.0, WA 78.1 / 80.0 / 85.3, hidden joints 105.0 / 103.7
                                      # / 103.0, accel lowest at 0.12)
+    refine_swap_ratio: float = 0.9   # > 0: frames whose 2D the placed motion explains better with left
+                                     # and right traded are refined traded back (``fit.swapped_back``;
+                                     # the 2D's swaps cost in the refinement, the lifter reads through
+                                     # them). Benchmark's 4 s held-out cases, seeds 0-2, heavy noise:
+                                     # PA / WA 48.7 / 77.8 -> 46.4 / 75.4 mm, accel 10.45 -> 9.17 (the
+                                     # swaps undone by hand: 45.9 / 74.4, 8.89); other scenarios same
     refine_stride: int = 2           # refine every 2nd frame (``FitConfig.stride``) and, with
     refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of
                                      # the prior's motion (``FitConfig.keep_detail``), its own motion
@@ -306,7 +312,7 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
                       stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
-                      relinearise=cfg.refine_relinearise,
+                      relinearise=cfg.refine_relinearise, swap_ratio=cfg.refine_swap_ratio,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)

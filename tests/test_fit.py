@@ -7,7 +7,7 @@ import torch
 from seqprior import metrics
 from seqprior.camera import Camera
 from seqprior.fit import (FOOT_KEYPOINTS, FitConfig, feet_unseen, fit, fit_offset, group_chains, hinge_penalty,
-                          neutral_pose, pixels_per_metre)
+                          mirror_permutations, neutral_pose, pixels_per_metre, swapped_back)
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
 from seqprior.motion import (Motion, correction_from_keyframes, interpolate_frames, keyframes, motion_at,
@@ -233,3 +233,38 @@ def test_refinement_depth_stage_moves_the_height_where_the_feet_are_hidden():
         # the span's height error against that of the frames around it (depth and size trade off alike)
         off.append(float(err[14:26, 1].mean() - torch.cat([err[:8], err[32:]])[:, 1].mean()))
     assert abs(off[0]) < 0.1 and abs(off[0]) < 0.5 * abs(off[1]), off
+
+
+def swap_frames(kp: Keypoints, frames: dict[int, list[int]]) -> Keypoints:
+    """kp with the given frames' keypoints permuted: {frame: permutation}."""
+    data = kp.data.clone()
+    for t, perm in frames.items():
+        data[:, t] = kp.data[:, t, perm]
+    return replace(kp, data=data)
+
+
+def test_swapped_back_trades_back_exactly_the_swapped_frames():
+    m = walk()
+    kp = observe(m)
+    fmt = load_format("body25")
+    every, legs = mirror_permutations(fmt)
+    assert sorted(legs) == list(range(25)) and legs != every and legs != list(range(25))
+    assert legs[fmt.names.index("LKnee")] == fmt.names.index("RKnee") and legs[fmt.names.index("LWrist")] == \
+        fmt.names.index("LWrist")
+    bad = swap_frames(kp, {5: every, 6: every, 12: legs})
+    out = swapped_back(bad.data, fmt, CAM, m, torch.tensor([30.0]), 0.9)
+    assert torch.equal(out, kp.data)
+    # off: the 2D as given; the unswapped 2D stays as it is
+    assert torch.equal(swapped_back(kp.data, fmt, CAM, m, torch.tensor([30.0]), 0.9), kp.data)
+
+
+def test_refinement_reads_swapped_frames_traded_back():
+    m = walk()
+    bad = swap_frames(observe(m), {t: list(load_format("body25").flip) for t in (6, 7, 14)})   # whole-body swaps
+    errs = []
+    for ratio in (0.0, 0.9):
+        cfg = replace(CFG, iterations=(30, 40), swap_ratio=ratio, calibrated_markers=False)
+        out = fit(bad, CAM, cfg, init=m, anchor_weight=0.1)
+        at = [6, 7, 14]
+        errs.append(metrics.pa_mpjpe(out.joint_positions()[at][:, LIMBS], m.joint_positions()[at][:, LIMBS]))
+    assert errs[1] < 0.5 * errs[0], errs                      # 87.6 -> 36.4 mm when written
