@@ -333,23 +333,39 @@ def mirror_permutations(fmt: KeypointFormat) -> list[list[int]]:
     return [list(fmt.flip), legs]
 
 
+def aligned_reprojection(uv: Tensor, kp: Tensor, sigma_px: float | Tensor) -> Tensor:
+    """``reprojection``'s robust error per frame after the best scale and shift of the projected
+    points uv (B, T, K, 2) onto the keypoints kp (B, T, K, 3) in that frame (confidence-weighted least
+    squares: the weak-perspective part of a placement error, which the refinement removes anyway).
+    -> (B, T)."""
+    w = kp[..., 2:]                                                              # (B, T, K, 1)
+    n = w.sum(-2, keepdim=True).clamp(min=1e-6)
+    uc = uv - (w * uv).sum(-2, keepdim=True) / n
+    kc = kp[..., :2] - (w * kp[..., :2]).sum(-2, keepdim=True) / n
+    scale = (w * uc * kc).sum((-2, -1), keepdim=True) / (w * uc.square()).sum((-2, -1), keepdim=True).clamp(min=1e-6)
+    sigma = torch.as_tensor(sigma_px, dtype=uv.dtype).reshape(-1, 1, 1)
+    e = ((scale * uc - kc).square().sum(-1)) / sigma.square()                    # (B, T, K)
+    return (kp[..., 2] * e / (1 + e)).sum(-1)
+
+
 def swapped_back(kp: Tensor, fmt: KeypointFormat, cam: Camera, motion: Motion, sigma_px: Tensor,
-                 ratio: float, min_gain: float = 2.0) -> Tensor:
-    """The 2D of the frames that ``motion`` (gravity-view, placed) explains with left and right traded
+                 ratio: float, min_gain: float = 2.5) -> Tensor:
+    """The 2D of the frames that ``motion``'s poses (gravity-view) explain with left and right traded
     (``mirror_permutations``) at ``ratio`` times the robust error as given or less, and better by
-    ``min_gain`` or more (two keypoints far off: before the refinement the error as given is of that
-    order in every frame), traded back. A detector's swaps cost in a per-frame fit to the 2D, while a
-    regressor over time (the lifter) reads the pose through a few of them, so its poses can judge.
+    ``min_gain`` or more (about two keypoints far off), traded back; errors after each frame's best
+    scale and shift (``aligned_reprojection``), so that where the motion is placed does not judge.
+    A detector's swaps cost in a per-frame fit to the 2D, while a regressor over time (the lifter)
+    reads the pose through a few of them, so its poses can judge.
     kp (B, T, K, 3) pixels + confidence -> (B, T, K, 3)."""
     T = motion.frames
     with torch.no_grad():
         pos, glob = motion.fk()
-        markers = marker_positions(pos, glob, fmt, motion.scales[:, :1].expand(-1, T))
-        given = reprojection(markers, kp, cam, sigma_px)                           # (B, T)
+        uv, _ = cam.project(marker_positions(pos, glob, fmt, motion.scales[:, :1].expand(-1, T)))
+        given = aligned_reprojection(uv, kp, sigma_px)                             # (B, T)
         best, best_err = kp, given
         for perm in mirror_permutations(fmt):
             alt = kp[..., perm, :]
-            err = reprojection(markers, alt, cam, sigma_px)
+            err = aligned_reprojection(uv, alt, sigma_px)
             take = (err <= ratio * given) & (given - err >= min_gain) & (err < best_err)
             best = torch.where(take[..., None, None], alt, best)
             best_err = torch.where(take, err, best_err)

@@ -76,14 +76,13 @@ class ReconstructConfig:
                                      # 12 held-out segments, four scenarios: 0.06 / 0.085 / 0.12 m, mean PA
                                      # 47.3 / 47.2 / 48.0, WA 78.1 / 80.0 / 85.3, hidden joints 105.0 / 103.7
                                      # / 103.0, accel lowest at 0.12)
-    refine_swap_ratio: float = 0.8   # > 0: frames whose 2D the placed motion explains better with left
-                                     # and right traded are refined traded back (``fit.swapped_back``;
-                                     # the 2D's swaps cost in the refinement, the lifter reads through
-                                     # them). Benchmark's 4 s held-out cases, seeds 0-2, heavy noise:
-                                     # PA / WA 48.7 / 77.8 -> 46.9 / 75.2 mm, accel 10.45 -> 9.42 (the
-                                     # swaps undone by hand: 45.9 / 74.4, 8.89); 0.9: 46.4 / 75.4, but it
-                                     # traded 2 of the 2442 keyframes of 8 clips' clean and frames-missing
-                                     # cases (0.85, 0.8: none)
+    refine_swap_ratio: float = 0.8   # > 0: frames whose 2D the poses explain better with left and right
+                                     # traded are refined traded back (``fit.swapped_back``; the 2D's
+                                     # swaps cost in the refinement, the lifter reads through them).
+                                     # Benchmark's 4 s held-out cases, seeds 0-2, heavy noise: PA / WA
+                                     # 48.7 / 77.8 -> 46.0 / 74.5 mm, accel 10.45 -> 8.98 (the swaps
+                                     # undone by hand: 45.9 / 74.4, 8.89); no trade in 3663 keyframes of
+                                     # 8 clips' other scenarios (docs/rounds.md)
     refine_stride: int = 2           # refine every 2nd frame (``FitConfig.stride``) and, with
     refine_keep_detail: bool = True  # keep_detail, spread the keyframes' corrections onto every frame of
                                      # the prior's motion (``FitConfig.keep_detail``), its own motion

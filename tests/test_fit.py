@@ -7,7 +7,7 @@ import torch
 from seqprior import metrics
 from seqprior.camera import Camera
 from seqprior.fit import (FOOT_KEYPOINTS, FitConfig, feet_unseen, fit, fit_offset, group_chains, hinge_penalty,
-                          mirror_permutations, neutral_pose, pixels_per_metre, swapped_back)
+                          aligned_reprojection, mirror_permutations, neutral_pose, pixels_per_metre, swapped_back)
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
 from seqprior.motion import (Motion, correction_from_keyframes, interpolate_frames, keyframes, motion_at,
@@ -241,6 +241,16 @@ def swap_frames(kp: Keypoints, frames: dict[int, list[int]]) -> Keypoints:
     for t, perm in frames.items():
         data[:, t] = kp.data[:, t, perm]
     return replace(kp, data=data)
+
+
+def test_aligned_reprojection_ignores_scale_and_shift_per_frame():
+    g = torch.Generator().manual_seed(0)
+    uv = torch.rand(2, 5, 25, 2, generator=g, dtype=torch.float64) * 100
+    scale = torch.tensor([0.5, 2.0], dtype=torch.float64).view(2, 1, 1, 1)
+    kp = torch.cat([uv * scale + torch.randn(2, 5, 1, 2, generator=g, dtype=torch.float64) * 50,
+                    torch.full((2, 5, 25, 1), 0.9, dtype=torch.float64)], -1)
+    assert aligned_reprojection(uv, kp, 10.0).abs().max() < 1e-12
+    assert (aligned_reprojection(uv.flip(-2), kp, 10.0) > 1.0).all()      # points on the wrong keypoints cost
 
 
 def test_swapped_back_trades_back_exactly_the_swapped_frames():
