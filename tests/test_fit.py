@@ -6,8 +6,9 @@ import torch
 
 from seqprior import metrics
 from seqprior.camera import Camera
-from seqprior.fit import (FOOT_KEYPOINTS, FitConfig, feet_unseen, fit, fit_offset, group_chains, hinge_penalty,
-                          aligned_reprojection, mirror_permutations, neutral_pose, pixels_per_metre, swapped_back)
+from seqprior.fit import (FOOT_KEYPOINTS, LEG_JOINTS, FitConfig, aligned_reprojection, feet_unseen, fit, fit_offset,
+                          group_chains, hinge_penalty, mirror_permutations, neutral_pose, pixels_per_metre,
+                          swapped_back)
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
 from seqprior.motion import (Motion, correction_from_keyframes, interpolate_frames, keyframes, motion_at,
@@ -251,6 +252,16 @@ def test_aligned_reprojection_ignores_scale_and_shift_per_frame():
                     torch.full((2, 5, 25, 1), 0.9, dtype=torch.float64)], -1)
     assert aligned_reprojection(uv, kp, 10.0).abs().max() < 1e-12
     assert (aligned_reprojection(uv.flip(-2), kp, 10.0) > 1.0).all()      # points on the wrong keypoints cost
+
+
+@pytest.mark.parametrize("name", ["body25", "coco18", "coco17", "halpe26", "mediapipe33"])
+def test_mirror_permutations_are_involutions_of_every_format(name):
+    fmt = load_format(name)
+    for perm in mirror_permutations(fmt):
+        assert [perm[p] for p in perm] == list(range(len(perm)))           # trading twice: as given
+    every, legs = mirror_permutations(fmt)
+    assert every != list(range(len(every))) and legs != list(range(len(legs)))
+    assert all(legs[k] == k or fmt.joints[k] in LEG_JOINTS for k in range(len(legs)))
 
 
 def test_swapped_back_trades_back_exactly_the_swapped_frames():
