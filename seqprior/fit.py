@@ -109,7 +109,7 @@ class FitConfig:
     keep_detail: bool = False                   # with an init: the keyframes' changes are spread onto
                                                 # the init's every frame (``correction_from_keyframes``)
                                                 # instead of interpolating the keyframes themselves
-    swap_ratio: float = 0.0                     # > 0, with an init: keyframes whose 2D the init's placed poses
+    swap_ratio: float = 0.0                     # > 0, with an init: keyframes whose 2D the init's poses
                                                 # explain with left and right traded (``swapped_back``) at
                                                 # most this fraction of the error as given are traded back
     fps: float | None = 30.0                    # solve at this frame rate, the input resampled to it and
@@ -162,9 +162,15 @@ def reprojection(markers: Tensor, kp: Tensor, cam: Camera, sigma_px: float | Ten
     confidence, sigma_px a number or (B,) per person -> (B, T) confidence-weighted sum of
     rho((r / sigma)^2), r in pixels."""
     uv, _ = cam.project(markers)
-    sigma = torch.as_tensor(sigma_px, dtype=uv.dtype).reshape(-1, 1, 1, 1)
-    e = ((uv - kp[..., :2]) / sigma).square().sum(-1)                         # (B, T, K)
-    return (kp[..., 2] * e / (1 + e)).sum(-1)
+    return _robust_sum(uv - kp[..., :2], kp[..., 2], sigma_px)
+
+
+def _robust_sum(r: Tensor, conf: Tensor, sigma_px: float | Tensor) -> Tensor:
+    """Residuals r (B, T, K, 2) in pixels, confidences (B, T, K), sigma a number or (B,) -> (B, T)
+    confidence-weighted sums of rho(e) = e / (1 + e), e = (|r| / sigma)^2 (Geman-McClure)."""
+    sigma = torch.as_tensor(sigma_px, dtype=r.dtype).reshape(-1, 1, 1, 1)
+    e = (r / sigma).square().sum(-1)                                          # (B, T, K)
+    return (conf * e / (1 + e)).sum(-1)
 
 
 def smoothness(joints: Tensor, fps: float, acc_weight: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -343,9 +349,7 @@ def aligned_reprojection(uv: Tensor, kp: Tensor, sigma_px: float | Tensor) -> Te
     uc = uv - (w * uv).sum(-2, keepdim=True) / n
     kc = kp[..., :2] - (w * kp[..., :2]).sum(-2, keepdim=True) / n
     scale = (w * uc * kc).sum((-2, -1), keepdim=True) / (w * uc.square()).sum((-2, -1), keepdim=True).clamp(min=1e-6)
-    sigma = torch.as_tensor(sigma_px, dtype=uv.dtype).reshape(-1, 1, 1)
-    e = ((scale * uc - kc).square().sum(-1)) / sigma.square()                    # (B, T, K)
-    return (kp[..., 2] * e / (1 + e)).sum(-1)
+    return _robust_sum(scale.clamp(min=0) * uc - kc, kp[..., 2], sigma_px)     # no half-turn: scale >= 0
 
 
 def swapped_back(kp: Tensor, fmt: KeypointFormat, cam: Camera, motion: Motion, sigma_px: Tensor,

@@ -273,17 +273,16 @@ def test_swapped_back_trades_back_exactly_the_swapped_frames():
     assert legs[fmt.names.index("LKnee")] == fmt.names.index("RKnee") and legs[fmt.names.index("LWrist")] == \
         fmt.names.index("LWrist")
     bad = swap_frames(kp, {5: every, 6: every, 12: legs})
-    out = swapped_back(bad.data, fmt, CAM, m, torch.tensor([30.0]), 0.9)
+    out = swapped_back(bad.data, fmt, CAM, m, torch.tensor([30.0]), 0.8)
     assert torch.equal(out, kp.data)
-    # off: the 2D as given; the unswapped 2D stays as it is
-    assert torch.equal(swapped_back(kp.data, fmt, CAM, m, torch.tensor([30.0]), 0.9), kp.data)
+    assert torch.equal(swapped_back(kp.data, fmt, CAM, m, torch.tensor([30.0]), 0.8), kp.data)   # nothing to trade
 
 
 def test_refinement_reads_swapped_frames_traded_back():
     m = walk()
     bad = swap_frames(observe(m), {t: list(load_format("body25").flip) for t in (6, 7, 14)})   # whole-body swaps
     errs = []
-    for ratio in (0.0, 0.9):
+    for ratio in (0.0, 0.8):
         cfg = replace(CFG, iterations=(30, 40), swap_ratio=ratio, calibrated_markers=False)
         out = fit(bad, CAM, cfg, init=m, anchor_weight=0.1)
         at = [6, 7, 14]
