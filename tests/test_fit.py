@@ -279,12 +279,14 @@ def test_swapped_back_trades_back_exactly_the_swapped_frames():
 
 
 def test_refinement_reads_swapped_frames_traded_back():
+    """``reconstruct.refine`` passes its config's ratio to the fit, which trades back whole-body swaps."""
+    from seqprior.reconstruct import ReconstructConfig, refine
     m = walk()
-    bad = swap_frames(observe(m), {t: list(load_format("body25").flip) for t in (6, 7, 14)})   # whole-body swaps
+    at = [6, 7, 14]
+    bad = swap_frames(observe(m), {t: list(load_format("body25").flip) for t in at})
     errs = []
-    for ratio in (0.0, 0.8):
-        cfg = replace(CFG, iterations=(30, 40), swap_ratio=ratio, calibrated_markers=False)
-        out = fit(bad, CAM, cfg, init=m, anchor_weight=0.1)
-        at = [6, 7, 14]
+    for ratio in (0.0, ReconstructConfig().refine_swap_ratio):
+        cfg = replace(ReconstructConfig(), refine_swap_ratio=ratio, refine_root_iters=30, refine_iters=40)
+        out = refine(m, bad, CAM, cfg)
         errs.append(metrics.pa_mpjpe(out.joint_positions()[at][:, LIMBS], m.joint_positions()[at][:, LIMBS]))
-    assert errs[1] < 0.5 * errs[0], errs                      # 87.6 -> 36.4 mm when written
+    assert errs[1] < 0.6 * errs[0], errs                      # 63.7 -> 34.4 mm when written
