@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from seqprior.checkpoint import CheckpointError
     from seqprior.inference import (PREVIEW_SUFFIXES, InputError, check_image_size, check_output, parse_pitch,
-                                    resolve_camera, run_method, write_output, write_preview)
+                                    resolve_camera, run_method, swap_note, write_output, write_preview)
     from seqprior.keypoints import KeypointError, read_keypoints
     from seqprior.render import check_animation_writer
     from seqprior.training import resolve_device
@@ -66,6 +66,7 @@ def main(argv=None) -> int:
         device = str(resolve_device(args.device))
         motion = run_method(args.method, kp, camera, args.steps, args.seed,
                             str(args.checkpoint) if args.checkpoint else None, device)
+        swaps = swap_note(motion, kp, camera) if args.method == "prior" else ""
         written = write_output(args.output, motion, camera, kp.present())
         if args.preview:
             try:
@@ -80,7 +81,7 @@ def main(argv=None) -> int:
     secs = time.time() - t0
     dur = kp.frames / (kp.fps or 30.0)
     print(f"wrote {', '.join(map(str, written))}: {motion.batch} person(s), {kp.frames} frames, {args.method}, "
-          f"{secs:.1f} s ({secs / max(dur, 1e-9):.2f} s per second of motion), {camera_note}")
+          f"{secs:.1f} s ({secs / max(dur, 1e-9):.2f} s per second of motion), {camera_note}{swaps}")
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,31 @@ def outside_image_note(kp: Keypoints, width: int, height: int) -> str:
         return ""
     return (f"; warning: {100 * share:.0f} % of the keypoints lie outside the {width}x{height} image: is the "
             "image size right?")
+
+
+def camera_frame(motion: Motion) -> Motion:
+    """A world-frame result (ground at y = 0) back in its camera's gravity-view frame (camera at 0)."""
+    lift = motion.root_pos.new_tensor([0.0, motion.camera_height or 0.0, 0.0])
+    return replace(motion, root_pos=motion.root_pos - lift, camera_height=None)
+
+
+def swap_note(motion: Motion, kp: Keypoints, camera: Camera) -> str:
+    """"" or how many frames' 2D the reconstruction explains with left and right traded (the rule of
+    ``fit.swapped_back`` at the reconstruction's ``refine_swap_ratio``, on the result): the detector's
+    swaps that the refinement read through, said so that a user knows the 2D has them."""
+    from .fit import FitConfig, pixels_per_metre, swapped_back
+    from .keypoint_formats import calibrated, load_format
+    from .reconstruct import ReconstructConfig
+    cfg = ReconstructConfig()
+    if cfg.refine_swap_ratio <= 0:
+        return ""
+    fmt = load_format(kp.format)
+    fmt = calibrated(fmt) if FitConfig().calibrated_markers else fmt
+    data = kp.data.float()
+    sigma = cfg.refine_sigma_m * pixels_per_metre(data, fmt, camera)
+    traded = swapped_back(data, fmt, camera, camera_frame(motion), sigma, cfg.refine_swap_ratio)
+    n = int((traded != data).any(-1).any(-1).sum())
+    return f"; {n} frame(s) of the 2D read with left and right swapped" if n else ""
 
 
 def check_image_size(image_size) -> tuple[int, int] | None:
@@ -164,8 +190,7 @@ def write_output(path: Path, motion: Motion, camera: Camera, present: torch.Tens
 def write_preview(path: Path, motion: Motion, kp: Keypoints, camera: Camera) -> None:
     """The reconstructed skeletons projected over the input keypoints (.png sheet, .gif, .mp4)."""
     from .render import iter_overlay_frames, sheet_times, write_animation
-    pos = motion.fk()[0].detach()                                              # (P, T, J, 3) world
-    pos = pos - torch.tensor([0.0, motion.camera_height or 0.0, 0.0])         # back to the camera's frame
+    pos = camera_frame(motion).fk()[0].detach()                               # (P, T, J, 3) camera's frame
     uv, _ = camera.project(pos)                                                # (P, T, J, 2)
     uv = uv.masked_fill(~kp.present()[..., None, None], float("nan"))         # outside its track: not drawn
     T, J = uv.shape[1:3]

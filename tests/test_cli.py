@@ -143,6 +143,26 @@ def test_main_job_on_shipped_example(tmp_path):
     assert feet.min() > -0.05                              # ground at y = 0, nothing far below it
 
 
+@pytest.mark.skipif(not DEFAULT_CHECKPOINT.exists(), reason="no shipped checkpoint")
+def test_last_line_counts_the_frames_read_as_left_right_swaps(tmp_path, capsys):
+    import shutil
+    from seqprior.keypoint_formats import load_format
+    from seqprior.skeleton import ASSETS
+    flip = load_format("body25").flip
+    swapped = tmp_path / "swapped"
+    shutil.copytree(ASSETS / "examples" / "walk_clean", swapped)
+    for f in sorted(swapped.glob("*_keypoints.json"))[50:54]:             # four frames swapped whole
+        doc = json.loads(f.read_text())
+        k = np.asarray(doc["people"][0]["pose_keypoints_2d"]).reshape(25, 3)
+        doc["people"][0]["pose_keypoints_2d"] = k[list(flip)].ravel().tolist()
+        f.write_text(json.dumps(doc))
+    note = "; 4 frame(s) of the 2D read with left and right swapped"
+    for folder, said in ((ASSETS / "examples" / "walk_clean", ""), (swapped, note)):
+        assert main([str(folder), "-o", str(tmp_path / "out.npz"), "--device", "cpu"]) == 0
+        last = capsys.readouterr().out.strip().splitlines()[-1]
+        assert last.endswith("level camera" + said), last
+
+
 def test_console_entry_exits_with_its_outputs_whole(openpose_dir, tmp_path, tiny_checkpoint):
     """``run`` ends the process without the interpreter's teardown: the USD and the last line must be
     complete by then, and bad input still exits 2 with its one line."""
