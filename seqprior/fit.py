@@ -330,13 +330,14 @@ def _body_markers(local: Tensor, scales: Tensor, fmt: KeypointFormat) -> Tensor:
 
 
 LEG_JOINTS = tuple(j for j, n in enumerate(JOINT_NAMES) if n.split("_")[-1] in ("hip", "knee", "ankle", "foot"))
+ARM_JOINTS = tuple(j for j, n in enumerate(JOINT_NAMES) if n.split("_")[-1] in ("shoulder", "elbow", "wrist"))
 
 
 def mirror_permutations(fmt: KeypointFormat) -> list[list[int]]:
     """The left/right confusions a detector makes, as keypoint permutations of ``fmt``: every keypoint
-    with its mirror, and the legs' alone (side views)."""
-    legs = [fmt.flip[k] if fmt.joints[k] in LEG_JOINTS else k for k in range(len(fmt.flip))]
-    return [list(fmt.flip), legs]
+    with its mirror, the legs' alone (side views) and the arms' alone (arms crossing)."""
+    alone = lambda joints: [fmt.flip[k] if fmt.joints[k] in joints else k for k in range(len(fmt.flip))]  # noqa: E731
+    return [list(fmt.flip), alone(LEG_JOINTS), alone(ARM_JOINTS)]
 
 
 def aligned_reprojection(uv: Tensor, kp: Tensor, sigma_px: float | Tensor) -> Tensor:

@@ -6,9 +6,9 @@ import torch
 
 from seqprior import metrics
 from seqprior.camera import Camera
-from seqprior.fit import (FOOT_KEYPOINTS, LEG_JOINTS, FitConfig, aligned_reprojection, feet_unseen, fit, fit_offset,
-                          group_chains, hinge_penalty, mirror_permutations, neutral_pose, pixels_per_metre,
-                          swapped_back)
+from seqprior.fit import (ARM_JOINTS, FOOT_KEYPOINTS, LEG_JOINTS, FitConfig, aligned_reprojection, feet_unseen, fit,
+                          fit_offset, group_chains, hinge_penalty, mirror_permutations, neutral_pose,
+                          pixels_per_metre, swapped_back)
 from seqprior.keypoint_formats import load_format, marker_positions
 from seqprior.keypoints import Keypoints
 from seqprior.motion import (Motion, correction_from_keyframes, interpolate_frames, keyframes, motion_at,
@@ -259,20 +259,21 @@ def test_mirror_permutations_are_involutions_of_every_format(name):
     fmt = load_format(name)
     for perm in mirror_permutations(fmt):
         assert [perm[p] for p in perm] == list(range(len(perm)))           # trading twice: as given
-    every, legs = mirror_permutations(fmt)
-    assert every != list(range(len(every))) and legs != list(range(len(legs)))
+    every, legs, arms = mirror_permutations(fmt)
+    assert len({tuple(every), tuple(legs), tuple(arms), tuple(range(len(every)))}) == 4
     assert all(legs[k] == k or fmt.joints[k] in LEG_JOINTS for k in range(len(legs)))
+    assert all(arms[k] == k or fmt.joints[k] in ARM_JOINTS for k in range(len(arms)))
 
 
 def test_swapped_back_trades_back_exactly_the_swapped_frames():
     m = walk()
     kp = observe(m)
     fmt = load_format("body25")
-    every, legs = mirror_permutations(fmt)
-    assert sorted(legs) == list(range(25)) and legs != every and legs != list(range(25))
-    assert legs[fmt.names.index("LKnee")] == fmt.names.index("RKnee") and legs[fmt.names.index("LWrist")] == \
-        fmt.names.index("LWrist")
-    bad = swap_frames(kp, {5: every, 6: every, 12: legs})
+    every, legs, arms = mirror_permutations(fmt)
+    knee, wrist = fmt.names.index("LKnee"), fmt.names.index("LWrist")
+    assert legs[knee] == fmt.flip[knee] and legs[wrist] == wrist
+    assert arms[wrist] == fmt.flip[wrist] and arms[knee] == knee
+    bad = swap_frames(kp, {5: every, 6: every, 12: legs, 17: arms})
     out = swapped_back(bad.data, fmt, CAM, m, torch.tensor([30.0]), 0.8)
     assert torch.equal(out, kp.data)
     assert torch.equal(swapped_back(kp.data, fmt, CAM, m, torch.tensor([30.0]), 0.8), kp.data)   # nothing to trade
