@@ -417,9 +417,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         ap.error(f"--max-seconds must be positive, got {args.max_seconds}")
     if args.threads is not None and args.threads < 1:
         ap.error(f"--threads must be at least 1, got {args.threads}")
-    try:                                       # fail now, not after a run of half an hour
-        if Path(args.out).exists() and not Path(args.out).is_dir():
-            raise NotADirectoryError(20, "not a folder")
+    try:                                       # fail now, not after a run of half an hour (a file: not a folder)
         check_writable(args.out)
     except OSError as e:
         ap.error(f"--out {args.out}: cannot write results there ({e.strerror or e})")

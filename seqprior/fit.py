@@ -580,9 +580,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     fps = float(kp.fps or 30.0)
     if cfg.fps and kp.frames > 1 and not same_rate(fps, cfg.fps):
         return _fit_at_rate(kp, cam, cfg, init, anchor_weight, generator, targets)
-    fmt = load_format(kp.format)
-    if cfg.calibrated_markers:
-        fmt = calibrated(fmt)
+    fmt = marker_format(kp.format, cfg)
     T = kp.frames
     idx = keyframes(T, cfg.stride)
     fps_k = fps / max(1, cfg.stride)
@@ -608,6 +606,12 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
         gv = motion_from_keyframes(gv, idx, T, fps)
     gv = smooth_motion(gv, cfg.smooth_passes + max(1, cfg.stride) - 1)
     return place_on_ground(gv)
+
+
+def marker_format(name: str, cfg: FitConfig) -> KeypointFormat:
+    """The keypoint format ``name`` with the markers the fit explains the 2D by (``cfg.calibrated_markers``)."""
+    fmt = load_format(name)
+    return calibrated(fmt) if cfg.calibrated_markers else fmt
 
 
 def _fit_at_rate(kp, cam: Camera, cfg: FitConfig, init: Motion | None, anchor_weight: float | Tensor,

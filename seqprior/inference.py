@@ -64,19 +64,17 @@ def camera_frame(motion: Motion) -> Motion:
 
 def swap_note(motion: Motion, kp: Keypoints, camera: Camera) -> str:
     """"" or how many frames' 2D the reconstruction explains with left and right traded (the rule of
-    ``fit.swapped_back`` at the reconstruction's ``refine_swap_ratio``, on the result): the detector's
-    swaps that the refinement read through, said so that a user knows the 2D has them."""
-    from .fit import FitConfig, pixels_per_metre, swapped_back
-    from .keypoint_formats import calibrated, load_format
-    from .reconstruct import ReconstructConfig
-    cfg = ReconstructConfig()
-    if cfg.refine_swap_ratio <= 0:
+    ``fit.swapped_back`` as the refinement runs it, on the result): the detector's swaps that the
+    refinement read through, said so that a user knows the 2D has them."""
+    from .fit import marker_format, pixels_per_metre, swapped_back
+    from .reconstruct import ReconstructConfig, refine_fit_config
+    cfg = refine_fit_config(ReconstructConfig())
+    if cfg.swap_ratio <= 0:
         return ""
-    fmt = load_format(kp.format)
-    fmt = calibrated(fmt) if FitConfig().calibrated_markers else fmt
+    fmt = marker_format(kp.format, cfg)
     data = kp.data.float()
-    sigma = cfg.refine_sigma_m * pixels_per_metre(data, fmt, camera)
-    traded = swapped_back(data, fmt, camera, camera_frame(motion), sigma, cfg.refine_swap_ratio)
+    sigma = cfg.sigma_m * pixels_per_metre(data, fmt, camera)
+    traded = swapped_back(data, fmt, camera, camera_frame(motion), sigma, cfg.swap_ratio)
     n = int((traded != data).any(-1).any(-1).sum())
     return f"; {n} frame(s) of the 2D read with left and right swapped" if n else ""
 

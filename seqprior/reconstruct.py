@@ -304,11 +304,9 @@ def pull_depth_where_unseen(motion: Motion, seen: Tensor, min_frames: int, tau: 
     return replace(motion, root_pos=root)
 
 
-def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
-    """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
-    the prior's output (this is where the bone scales are estimated) and, given ``targets``
-    (``fit.JointTargets``), pulled towards those joints. Returns a world-frame motion."""
-    from .fit import FitConfig, fit
+def refine_fit_config(cfg: ReconstructConfig):
+    """The fit baseline's ``FitConfig`` as the refinement runs it (``refine``): ``cfg``'s refine_* settings."""
+    from .fit import FitConfig
     base = FitConfig()
     fit_cfg = replace(base, iterations=(cfg.refine_root_iters, cfg.refine_iters), lr=(base.lr[0], cfg.refine_lr),
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
@@ -317,7 +315,16 @@ def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
-    return fit(keypoints, camera, fit_cfg, init=motion_gv, anchor_weight=cfg.refine_anchor, targets=targets)
+    return fit_cfg
+
+
+def refine(motion_gv: Motion, keypoints, camera: Camera, cfg: ReconstructConfig, targets=None) -> Motion:
+    """The prior's motion refined against the 2D by the fit baseline's robust objective, anchored to
+    the prior's output (this is where the bone scales are estimated) and, given ``targets``
+    (``fit.JointTargets``), pulled towards those joints. Returns a world-frame motion."""
+    from .fit import fit
+    return fit(keypoints, camera, refine_fit_config(cfg), init=motion_gv, anchor_weight=cfg.refine_anchor,
+               targets=targets)
 
 
 def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed: int | torch.Generator = 0,
