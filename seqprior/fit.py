@@ -70,6 +70,12 @@ class FitConfig:
                                                 # earlier 1e-5 / 2e-6: 12 held-out 4 s segments, hidden
                                                 # joints 176.1 -> 162.1 mm, PA 0.1-2.1 lower; 4x: hidden
                                                 # 158.3 but clean WA 127.0 -> 131.6, 8x: clean PA 90)
+    w_acc_pose: float = 0.0                     # per (m/s^2)^2 of the joints' acceleration about the root:
+                                                # the pose's own jitter, the root's path left to the 2D. The
+                                                # refinement uses it (``ReconstructConfig.refine_pose_smoothness``);
+                                                # for the fit it was mixed (4 held-out clips, 4 s, seeds 0-2,
+                                                # 2 x w_acc: PA clean 78.8 -> 77.0 mm, heavy noise 88.3 -> 90.0;
+                                                # WA 128.8 -> 129.7 on the mean of four scenarios), so 0 there
     w_rot_smooth: float = 1e-3                  # per squared 6D change of a rotation per frame
     w_pose: float = 2e-3                        # squared distance of local rotations to the neutral pose
     w_limits: float = 0.1                       # hinge joints: off-axis rotation and over-extension
@@ -454,7 +460,8 @@ def _regularisers(cfg: FitConfig, pos: Tensor, local: Tensor, r6: Tensor, scales
     if cfg.w_vel or cfg.w_acc:
         vel, acc = smoothness(pos, fps)
         total = cfg.w_vel * vel + cfg.w_acc * acc
-    terms = ((cfg.w_rot_smooth, lambda: (r6[:, 1:] - r6[:, :-1]).square().sum((-1, -2)).mean().nan_to_num()),
+    terms = ((cfg.w_acc_pose, lambda: smoothness(pos - pos[:, :, :1], fps)[1]),
+             (cfg.w_rot_smooth, lambda: (r6[:, 1:] - r6[:, :-1]).square().sum((-1, -2)).mean().nan_to_num()),
              (cfg.w_pose, lambda: pose_penalty(local, neutral_pose(local.dtype))),
              (cfg.w_limits, lambda: hinge_penalty(local)),
              (cfg.w_scale, lambda: torch.log(scales[:, 1:]).square().sum(-1).mean()),

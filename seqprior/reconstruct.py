@@ -64,6 +64,15 @@ class ReconstructConfig:
                                      # (12 held-out segments, 4 s, against the fit's earlier weights: 2x
                                      # of those WA 67.8 -> 67.0 clean, 4x (this) 65.8, 8x 64.9 but 100.7
                                      # with the legs hidden; accel error 7.62 -> 7.28 -> 6.95 -> 6.66)
+    refine_pose_smoothness: float = 12.0  # the refinement's weight on the joints' acceleration about the root
+                                     # (``FitConfig.w_acc_pose``), times the fit's w_acc: the 2D's jitter
+                                     # taken out of the poses, not out of the root's path, which WA needs
+                                     # free (2 x w_acc more on every joint instead: the benchmark's 4 s
+                                     # held-out cases, seeds 0-2, legs hidden WA 92.2-92.4, hidden joints
+                                     # 95.8 -> 96.3-96.5). This, against 0: clean PA / WA 41.4 / 65.1
+                                     # -> 41.4 / 65.0 mm, acceleration 7.07 -> 6.84; legs hidden hidden
+                                     # joints 95.8 -> 95.2; frames missing PA 43.8 -> 43.4, accel 8.09 ->
+                                     # 7.49; heavy noise PA / WA 46.0 / 74.5 -> 45.3 / 73.5 (docs/rounds.md)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
     refine_relinearise: int = 16     # > 0: the last stage's points from a first-order model of FK, rebuilt
                                      # at growing intervals of at most this many steps
@@ -312,7 +321,8 @@ def refine_fit_config(cfg: ReconstructConfig):
                       coarse_iterations=cfg.refine_coarse_iters, coarse_lr=cfg.refine_coarse_lr,
                       stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
                       relinearise=cfg.refine_relinearise, swap_ratio=cfg.refine_swap_ratio,
-                      w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness)
+                      w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness,
+                      w_acc_pose=base.w_acc * cfg.refine_pose_smoothness)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
     return fit_cfg

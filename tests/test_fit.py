@@ -287,7 +287,27 @@ def test_refinement_reads_swapped_frames_traded_back():
     bad = swap_frames(observe(m), {t: list(load_format("body25").flip) for t in at})
     errs = []
     for ratio in (0.0, ReconstructConfig().refine_swap_ratio):
-        cfg = replace(ReconstructConfig(), refine_swap_ratio=ratio, refine_root_iters=30, refine_iters=40)
+        # the pose smoothness alone takes part of three single-frame swaps out (63.7 -> 39.0 mm): off, so
+        # that the trade is what is measured
+        cfg = replace(ReconstructConfig(), refine_swap_ratio=ratio, refine_root_iters=30, refine_iters=40,
+                      refine_pose_smoothness=0.0)
         out = refine(m, bad, CAM, cfg)
         errs.append(metrics.pa_mpjpe(out.joint_positions()[at][:, LIMBS], m.joint_positions()[at][:, LIMBS]))
     assert errs[1] < 0.6 * errs[0], errs                      # 63.7 -> 34.4 mm when written
+
+
+def test_refinement_pose_smoothness_takes_the_2d_jitter_out_of_the_poses():
+    """``refine_pose_smoothness`` weighs the joints' acceleration about the root: on noisy 2D the poses
+    jitter less and the whole-clip placement is no worse (the root's path is not held back)."""
+    from seqprior.reconstruct import ReconstructConfig, refine
+    m = walk(T=40)
+    kp = observe(m, noise=8.0)
+    gt = m.joint_positions()[:, LIMBS]
+    pose_acc, wa = [], []
+    for w in (0.0, ReconstructConfig().refine_pose_smoothness):
+        cfg = replace(ReconstructConfig(), refine_pose_smoothness=w, refine_root_iters=30, refine_iters=40)
+        j = refine(m, kp, CAM, cfg).joint_positions()
+        pose_acc.append(metrics.accel_error(j[:, LIMBS] - j[:, :1], gt - m.joint_positions()[:, :1]))
+        wa.append(metrics.wa_mpjpe(j[:, LIMBS], gt))
+    assert pose_acc[1] < 0.8 * pose_acc[0], pose_acc          # 4.07 -> 2.69 mm / frame^2 when written
+    assert wa[1] < wa[0] + 1.0, wa                             # 48.9 -> 44.4 mm
