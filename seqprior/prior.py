@@ -70,10 +70,11 @@ class Prior:
 
     # -- core: denoise a batch of windows -------------------------------------------------------------
     def denoise_windows(self, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor, steps: int,
-                        generator: torch.Generator, guidance=None) -> Tensor:
+                        generator: torch.Generator, guidance=None, noise_scale: float = 1.0) -> Tensor:
         """All windows in parallel. rays (N, W, 25, 3), vis (N, W, 25), known (N, W, D) world features,
         known_mask (N, W, D) bool; guidance: optional wrapper ``denoiser -> denoiser`` working on
-        normalised features. Returns denormalised features (N, W, D)."""
+        normalised features; noise_scale: the starting noise's scale (1: a draw; 0: the deterministic
+        DDIM path from the noise-free start). Returns denormalised features (N, W, D)."""
         N, W = vis.shape[:2]
         kn = self.stats.normalize(known.to(self.device))
         km = known_mask.to(self.device)
@@ -81,7 +82,7 @@ class Prior:
         if guidance is not None:
             den = guidance(den)
         den = _ticking(den)
-        x = torch.randn(N, W, FEATURE_DIM, generator=generator).to(self.device)
+        x = noise_scale * torch.randn(N, W, FEATURE_DIM, generator=generator).to(self.device)
         cond = dict(rays=rays.to(self.device), vis=vis.to(self.device), known=kn, known_mask=km.float())
         with torch.no_grad():
             x0 = ddim_sample(den, x, sample_times(steps, self.diffusion).to(self.device), cond=cond,

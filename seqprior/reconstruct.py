@@ -3,9 +3,9 @@
 keypoints -> canonical gravity-view rays with visibility -> (with a lifter in the checkpoint) the
 lifter's root-relative joints of every frame, lightly smoothed in time, inside long unseen runs corrected
 by its own error at their borders (``unseen_spans``) -> overlapping windows of every
-track, all in one batch -> few-step DDIM (optional reprojection guidance on the x0 estimate), several
-hypotheses per window, the one closest to the lifter's joints where they are seen (else to the 2D)
-kept -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
+track, all in one batch -> few-step DDIM from the noise-free start (the prior's deterministic answer;
+optional reprojection guidance on the x0 estimate; with starting noise, several hypotheses per window,
+the one closest to the lifter's joints where they are seen, else to the 2D, kept) -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
 infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
 through them -> the root of frames without any detection put on the line between their neighbours'
 -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
@@ -115,9 +115,18 @@ class ReconstructConfig:
                                      # held-out: WA 114.8 -> 101.9 mm; the legs alone, the benchmark's 4 s
                                      # draws of seeds 0 / 1 / 2: 79.2 / 93.2 / 85.1 -> 80.5 / 76.1 / 86.3,
                                      # with hip keypoints on the hip joints 106.4 -> 90.3)
-    hypotheses: int = 1              # samples per window; of several, the one closest to the lifter's
-                                     # joints is kept (without a lifter: that best explains the 2D);
-                                     # 2 measured within 1-2 mm of 1, either way, at twice the cost
+    sample_noise: float = 0.0        # scale of the sampler's starting noise. 0: every window's DDIM path
+                                     # starts from the noise-free point, so the prior gives its one
+                                     # deterministic answer to the 2D (the first step's x0 is its mean
+                                     # estimate) and the seed does not matter; 1: a draw, which the seed
+                                     # decides. A draw's whole-clip path varies from seed to seed
+                                     # (`walk_legs_hidden`, seeds 0-5: WA 58-170 mm; 0: 62.1); the
+                                     # benchmark's 4 s held-out cases, seeds 0-2, against the mean of three
+                                     # seeds' draws: WA clean 66.8 -> 65.9, legs hidden 93.0 -> 90.9
+                                     # (hidden joints 95.9 -> 95.5), frames missing 71.5 -> 70.4
+    hypotheses: int = 1              # samples per window (needs sample_noise > 0); of several, the one
+                                     # closest to the lifter's joints is kept (without a lifter: that best
+                                     # explains the 2D); 2 measured within 1-2 mm of 1, at twice the cost
     plant_feet: bool = False         # hold contact feet still by leg IK after everything else
     lift_mix: float = 0.85           # before refinement, move the prior's seen joints this far towards the
                                      # lifter's (0 = the prior alone, 1 = the lifter's where seen)
@@ -182,11 +191,13 @@ def prior_motion(prior, rays: Tensor, vis: Tensor, steps: int, seed: int | torch
     W = prior.window
     starts = window_starts(T, W, max(1, round(W * (1 - cfg.overlap))))
     H = max(1, cfg.hypotheses)
+    if H > 1 and cfg.sample_noise <= 0:
+        raise ValueError("reconstruct: hypotheses > 1 needs sample_noise > 0 (without noise every sample is the same)")
     r = split_windows(rays, starts, W).repeat_interleave(H, 0)                     # (P*N*H, W, 25, 3)
     v = split_windows(vis, starts, W).repeat_interleave(H, 0)
     zeros = torch.zeros(r.shape[0], W, FEATURE_DIM)
     guide = _guidance(prior, r.to(prior.device), v.to(prior.device), cfg) if cfg.guidance_scale > 0 else None
-    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, as_generator(seed), guide).cpu()
+    y = prior.denoise_windows(r, v, zeros, zeros.bool(), steps, as_generator(seed), guide, cfg.sample_noise).cpu()
     if H > 1:
         if targets is None:
             err = robust_ray_errors(y, r, v, torch.ones(y.shape[0], 4), cfg.guidance_sigma)

@@ -321,6 +321,6 @@ def test_several_hypotheses_keep_the_sample_closest_to_the_targets(tiny_checkpoi
     targets = JointTargets(0.3 * torch.randn(1, prior.window, 22, 3, generator=g), torch.ones(1, prior.window, 22), 1.0)
     dist = {}
     for H in (1, 4):
-        x = prior_motion(prior, rays, vis, 2, 0, replace(ReconstructConfig(), hypotheses=H), targets)
+        x = prior_motion(prior, rays, vis, 2, 0, replace(ReconstructConfig(), hypotheses=H, sample_noise=1.0), targets)
         dist[H] = float(target_distances(x, targets))
     assert dist[4] < dist[1]

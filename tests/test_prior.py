@@ -1,4 +1,6 @@
 """The Prior API: deterministic sampling, inpainting keeps what is known, reconstruction of any length."""
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -6,6 +8,7 @@ from seqprior import Camera, Prior
 from seqprior.keypoints import Keypoints
 from seqprior.observations import CameraBatch, project_markers
 from seqprior.keypoint_formats import load_format
+from seqprior.reconstruct import ReconstructConfig
 from seqprior.synthetic import SyntheticConfig, generate
 
 
@@ -53,14 +56,29 @@ def test_seed_or_generator_and_mask_as_array(tiny_checkpoint):
     a = prior.sample(frames=20, seed=torch.Generator().manual_seed(4), steps=2)
     assert torch.equal(a.features(), prior.sample(frames=20, seed=4, steps=2).features())
     kp, cam = _keypoints(20)
-    x = prior.reconstruct(kp, cam, steps=2, seed=torch.Generator().manual_seed(2)).features()
-    assert torch.equal(x, prior.reconstruct(kp, cam, steps=2, seed=2).features())
+    drawn = ReconstructConfig(sample_noise=1.0)                  # the default starts from no noise at all
+    x = prior.reconstruct(kp, cam, steps=2, seed=torch.Generator().manual_seed(2), cfg=drawn).features()
+    assert torch.equal(x, prior.reconstruct(kp, cam, steps=2, seed=2, cfg=drawn).features())
     with pytest.raises(ValueError, match="seed must be an int"):
         prior.sample(frames=20, seed=1.5)
     known = np.zeros(20, dtype=bool)
     known[:4] = True
     out = prior.inpaint(a, known, seed=torch.Generator().manual_seed(0), steps=2)
     assert torch.allclose(out.joint_positions()[:4], a.joint_positions()[:4], atol=1e-4)
+
+
+def test_reconstruction_is_the_priors_one_answer_unless_asked_to_draw(tiny_checkpoint):
+    """By default the sampler starts from no noise: the seed does not change the reconstruction; with
+    ``sample_noise`` it draws, and several hypotheses need that."""
+    prior = Prior.load(tiny_checkpoint)
+    kp, cam = _keypoints(20)
+    fast = ReconstructConfig(refine_root_iters=5, refine_iters=5)
+    run = lambda seed, cfg: prior.reconstruct(kp, cam, steps=2, seed=seed, cfg=cfg).features()  # noqa: E731
+    assert torch.equal(run(0, fast), run(1, fast))
+    drawn = replace(fast, sample_noise=1.0)
+    assert not torch.allclose(run(0, drawn), run(1, drawn))
+    with pytest.raises(ValueError, match="hypotheses > 1 needs sample_noise"):
+        run(0, replace(fast, hypotheses=2))
 
 
 def _keypoints(frames: int, persons: int = 1):
@@ -77,7 +95,6 @@ def _keypoints(frames: int, persons: int = 1):
 
 @pytest.mark.parametrize("relinearise", [0, 16])
 def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint, relinearise):
-    from seqprior.reconstruct import ReconstructConfig
     prior = Prior.load(tiny_checkpoint)
     cfg = ReconstructConfig(refine_relinearise=relinearise)
     for frames in (1, 37):
@@ -90,7 +107,6 @@ def test_reconstruct_any_length_and_empty_frames(tiny_checkpoint, relinearise):
 
 
 def test_reconstruction_keeps_a_long_empty_run_on_the_line_between_its_neighbours(tiny_checkpoint):
-    from seqprior.reconstruct import ReconstructConfig
     prior = Prior.load(tiny_checkpoint)
     kp, cam = _keypoints(40)
     kp.data[:, 15:27] = 0                                  # 12 frames without any detection
