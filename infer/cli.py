@@ -34,7 +34,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--method", choices=("prior", "fit"), default="prior",
                     help="prior: the learnt motion prior (default); fit: the per-frame fitting baseline")
     ap.add_argument("--steps", type=int, help="denoising steps (default: 5, ReconstructConfig.steps)")
-    ap.add_argument("--seed", type=int, default=0, help="sampling seed: the same seed gives the same motion")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the fit's starting jitter (--method fit); the prior starts its sampling "
+                    "from no noise, so its result does not depend on it")
     ap.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
                     help="auto: CUDA when available, else the CPU")
     ap.add_argument("--checkpoint", type=Path, help="prior checkpoint (default: the shipped one)")

@@ -168,6 +168,8 @@ class Prior:
 
     def reconstruct(self, keypoints, camera: Camera, steps: int | None = None, seed: int | torch.Generator = 0,
                     **kw) -> Motion:
-        """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track."""
+        """2D keypoints (``seqprior.keypoints.Keypoints``) -> world motion, one per person track. ``seed``
+        only matters with ``cfg=ReconstructConfig(sample_noise > 0)``: by default the sampling starts
+        from no noise."""
         from .reconstruct import reconstruct
         return reconstruct(self, keypoints, camera, steps=steps, seed=seed, **kw)
