@@ -5,8 +5,9 @@ lifter's root-relative joints of every frame, lightly smoothed in time, inside l
 by its own error at their borders (``unseen_spans``) -> overlapping windows of every
 track, all in one batch -> few-step DDIM from the noise-free start (the prior's deterministic answer;
 optional reprojection guidance on the x0 estimate; with starting noise, several hypotheses per window,
-the one closest to the lifter's joints where they are seen, else to the 2D, kept) -> blend overlaps -> every joint moved most of the way to the lifter's (seen or not: the lifter
-infers hidden joints from their context better than the prior's inpainting), the skeleton re-aimed
+the one closest to the lifter's joints where they are seen, else to the 2D, kept) -> blend overlaps ->
+every joint moved most of the way to the lifter's (seen or not: the lifter infers hidden joints from
+their context better than the prior's inpainting), the skeleton re-aimed
 through them -> the root of frames without any detection put on the line between their neighbours'
 -> a short robust refinement against the 2D (calibrated markers, bone scales estimated
 here, on every 2nd frame, its changes spread to the frames between) anchored to those poses -> ground
