@@ -46,7 +46,11 @@ class ReconstructConfig:
                                      # 93.9 / 82.4 vs 94.8 / 82.8; the benchmark's 4 s cases 95.4 vs 95.0
                                      # (trained-on 77.3 vs 73.9); the 40 s clip's CLI 2.31 vs 2.49 s
     overlap: float = 0.25            # fraction of a window shared with the next
-    guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units)
+    guidance_scale: float = 0.0      # step size of the reprojection guidance on x0 (normalised units; the
+                                     # gradient sums a window's keypoints, so useful steps are small: the
+                                     # benchmark's 4 s held-out cases of one draw, 3e-4 / 1e-3 / 3e-3, legs
+                                     # hidden hidden joints 88.9 / 88.8 / 87.7 against 88.4 off, clean WA
+                                     # 65.4 / 65.7 / 66.4 against 65.4; 0.01 clean WA 81.4, 0.05 330.5)
     guidance_sigma: float = 0.02     # robust scale of the ray error (radians ~ pixels / focal)
     guidance_t_max: float = 0.8      # guide only below this diffusion time
     refine_root_iters: int = 30      # refinement: steps placing the prior's motion in depth
