@@ -5,7 +5,16 @@ import torch
 from torch import Tensor
 
 from .motion import FEATURE_DIM, ROOT_POS, ROOT_ROT, feature_joint_mask
-from .skeleton import NUM_JOINTS
+from .skeleton import JOINT_NAMES, NUM_JOINTS
+
+# the rotations that place a limb's joints: a limb unknown over a span is these unknown there
+_SIDES = ("left", "right")
+LIMB_CHAINS: dict[str, tuple[str, ...]] = {
+    **{f"{s}_leg": (f"{s}_hip", f"{s}_knee", f"{s}_ankle", f"{s}_foot") for s in _SIDES},
+    **{f"{s}_arm": (f"{s}_shoulder", f"{s}_elbow", f"{s}_wrist") for s in _SIDES},
+}
+LIMB_CHAINS["legs"] = LIMB_CHAINS["left_leg"] + LIMB_CHAINS["right_leg"]
+LIMB_CHAINS["arms"] = LIMB_CHAINS["left_arm"] + LIMB_CHAINS["right_arm"]
 
 
 def known_to_joint_mask(known: Tensor, frames: int) -> Tensor:
@@ -17,12 +26,25 @@ def known_to_joint_mask(known: Tensor, frames: int) -> Tensor:
     raise ValueError(f"known mask must be ({frames},) or ({frames}, {NUM_JOINTS}), got {tuple(known.shape)}")
 
 
+def limb_span_mask(T: int, generator: torch.Generator) -> Tensor:
+    """Everything known but one limb (a leg, an arm, both legs or both arms; ``LIMB_CHAINS``) over one
+    span of T/8 to T/2 frames: motion completion where a limb went unseen. -> (T, D) bool."""
+    names = sorted(LIMB_CHAINS)
+    limb = names[int(torch.randint(0, len(names), (1,), generator=generator))]
+    n = int(torch.randint(max(1, T // 8), max(2, T // 2 + 1), (1,), generator=generator))
+    start = int(torch.randint(0, T - n + 1, (1,), generator=generator))
+    joints = torch.ones(T, NUM_JOINTS, dtype=torch.bool)
+    joints[start:start + n, [JOINT_NAMES.index(j) for j in LIMB_CHAINS[limb]]] = False
+    return feature_joint_mask(joints)
+
+
 def sample_known_masks(B: int, T: int, p_known: float, generator: torch.Generator) -> Tensor:
     """Random training masks (B, T, D) bool: with probability ``p_known`` one of keyframes (a few whole
-    frames), a prefix or suffix, pinned joints over all frames, or the root trajectory; else nothing."""
+    frames), a prefix or suffix, pinned joints over all frames, the root trajectory, or everything but a
+    limb over a span (``limb_span_mask``); else nothing."""
     mask = torch.zeros(B, T, FEATURE_DIM, dtype=torch.bool)
     u = torch.rand(B, generator=generator)
-    kind = torch.randint(0, 4, (B,), generator=generator)
+    kind = torch.randint(0, 5, (B,), generator=generator)
     for b in torch.nonzero(u < p_known).flatten().tolist():
         k = int(kind[b])
         if k == 0:    # keyframes
@@ -36,7 +58,9 @@ def sample_known_masks(B: int, T: int, p_known: float, generator: torch.Generato
         elif k == 2:  # pinned joints over the whole window
             joints = torch.rand(NUM_JOINTS, generator=generator) < 0.25
             mask[b] = feature_joint_mask(joints)[None].expand(T, -1)
-        else:         # root trajectory and heading
+        elif k == 3:  # root trajectory and heading
             mask[b, :, ROOT_POS] = True
             mask[b, :, ROOT_ROT] = torch.rand(1, generator=generator) < 0.5
+        else:         # a limb unseen for a span
+            mask[b] = limb_span_mask(T, generator)
     return mask
