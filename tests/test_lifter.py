@@ -312,15 +312,20 @@ def test_mirror_averaged_lift_is_mirror_equivariant():
 
 
 def test_several_hypotheses_keep_the_sample_closest_to_the_targets(tiny_checkpoint):
-    from seqprior.reconstruct import ReconstructConfig, observation_rays, prior_motion, target_distances
+    """With four draws per window, the one whose joints are the targets (draw 2, not the first) is kept."""
+    from seqprior.losses import fk_features
+    from seqprior.motion import FEATURE_DIM
+    from seqprior.reconstruct import ReconstructConfig, observation_rays, prior_motion
     from test_prior import _keypoints
     prior = Prior.load(tiny_checkpoint)
-    kp, cam = _keypoints(prior.window)                            # one window: hypothesis 0 is the 1-sample draw
+    kp, cam = _keypoints(prior.window)                            # one window: no blending
     rays, vis = observation_rays(kp.canonical().float(), cam)
-    g = torch.Generator().manual_seed(3)
-    targets = JointTargets(0.3 * torch.randn(1, prior.window, 22, 3, generator=g), torch.ones(1, prior.window, 22), 1.0)
-    dist = {}
-    for H in (1, 4):
-        x = prior_motion(prior, rays, vis, 2, 0, replace(ReconstructConfig(), hypotheses=H, sample_noise=1.0), targets)
-        dist[H] = float(target_distances(x, targets))
-    assert dist[4] < dist[1]
+    W = prior.window
+    # the four draws as prior_motion makes them (the window repeated, the same generator)
+    draws = prior.denoise_windows(rays.repeat(4, 1, 1, 1), vis.repeat(4, 1, 1), torch.zeros(4, W, FEATURE_DIM),
+                                  torch.zeros(4, W, FEATURE_DIM, dtype=torch.bool), 2, torch.Generator().manual_seed(0))
+    pos = fk_features(draws[2:3], torch.ones(1, 4))[0]
+    targets = JointTargets(pos - pos[..., :1, :], torch.ones(1, W, 22), 1.0)
+    kept = prior_motion(prior, rays, vis, 2, 0, replace(ReconstructConfig(), hypotheses=4, sample_noise=1.0), targets)
+    assert not torch.allclose(draws[0], draws[2], atol=1e-3)       # the draws differ
+    assert torch.allclose(kept, draws[2:3], atol=1e-5)
