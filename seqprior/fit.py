@@ -34,7 +34,7 @@ from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, mo
                      resample_motion, resample_time, same_rate, smooth_motion, source_positions)
 from .progress import tick
 from .rotations import axis_angle_to_matrix, axis_rotation, matrix_to_rot6d, rot6d_to_matrix, yaw_matrix
-from .skeleton import JOINT_NAMES, NUM_JOINTS, SKELETON, forward_kinematics, scaled_offsets
+from .skeleton import JOINT_NAMES, LIMB_CHAINS, NUM_JOINTS, SKELETON, forward_kinematics, scaled_offsets
 from .unseen_spans import grow_in_time
 
 SCALE_RANGE = (0.6, 1.3)   # free bone scales (torso, arms, legs); CMU torsos retarget to ~0.7
@@ -264,6 +264,11 @@ def pixels_per_metre(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> Tensor:
     return cam.focal / dist.clamp(min=0.5)
 
 
+def residual_scale_px(kp: Tensor, fmt: KeypointFormat, cam: Camera, cfg: FitConfig) -> Tensor:
+    """``cfg.sigma_m``, the robust scale of the 2D residual, in pixels at the person. kp (B, T, K, 3) -> (B,)."""
+    return cfg.sigma_m * pixels_per_metre(kp, fmt, cam)
+
+
 # ------------------------------------------------------------------------------------ the stages
 
 def _adam(params: list[Tensor], lr: float, iters: int, closure, betas: tuple[float, float] = (0.9, 0.999),
@@ -335,8 +340,8 @@ def _body_markers(local: Tensor, scales: Tensor, fmt: KeypointFormat) -> Tensor:
     return marker_positions(pos, glob, fmt, scales[:, 0])
 
 
-LEG_JOINTS = tuple(j for j, n in enumerate(JOINT_NAMES) if n.split("_")[-1] in ("hip", "knee", "ankle", "foot"))
-ARM_JOINTS = tuple(j for j, n in enumerate(JOINT_NAMES) if n.split("_")[-1] in ("shoulder", "elbow", "wrist"))
+LEG_JOINTS = tuple(JOINT_NAMES.index(n) for n in LIMB_CHAINS["legs"])
+ARM_JOINTS = tuple(JOINT_NAMES.index(n) for n in LIMB_CHAINS["arms"])
 
 
 def mirror_permutations(fmt: KeypointFormat) -> list[list[int]]:
@@ -592,7 +597,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     idx = keyframes(T, cfg.stride)
     fps_k = fps / max(1, cfg.stride)
     obs = kp.data.float()[:, idx]                                              # (P, N, K, 3)
-    sigma_px = cfg.sigma_m * pixels_per_metre(obs, fmt, cam)                   # (P,)
+    sigma_px = residual_scale_px(obs, fmt, cam, cfg)                           # (P,)
     if init is None:
         start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator, sigma_px), None
     else:

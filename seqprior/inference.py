@@ -66,14 +66,14 @@ def swap_note(motion: Motion, kp: Keypoints, camera: Camera) -> str:
     """"" or how many frames' 2D the reconstruction explains with left and right traded (the rule of
     ``fit.swapped_back`` as the refinement runs it, on the result): the detector's swaps that the
     refinement read through, said so that a user knows the 2D has them."""
-    from .fit import marker_format, pixels_per_metre, swapped_back
+    from .fit import marker_format, residual_scale_px, swapped_back
     from .reconstruct import ReconstructConfig, refine_fit_config
     cfg = refine_fit_config(ReconstructConfig())
     if cfg.swap_ratio <= 0:
         return ""
     fmt = marker_format(kp.format, cfg)
     data = kp.data.float()
-    sigma = cfg.sigma_m * pixels_per_metre(data, fmt, camera)
+    sigma = residual_scale_px(data, fmt, camera, cfg)
     traded = swapped_back(data, fmt, camera, camera_frame(motion), sigma, cfg.swap_ratio)
     n = int((traded != data).any(-1).any(-1).sum())
     return f"; {n} frame(s) of the 2D read with left and right swapped" if n else ""

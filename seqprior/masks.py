@@ -5,16 +5,7 @@ import torch
 from torch import Tensor
 
 from .motion import FEATURE_DIM, ROOT_POS, ROOT_ROT, feature_joint_mask
-from .skeleton import JOINT_NAMES, NUM_JOINTS
-
-# the rotations that place a limb's joints: a limb unknown over a span is these unknown there
-_SIDES = ("left", "right")
-LIMB_CHAINS: dict[str, tuple[str, ...]] = {
-    **{f"{s}_leg": (f"{s}_hip", f"{s}_knee", f"{s}_ankle", f"{s}_foot") for s in _SIDES},
-    **{f"{s}_arm": (f"{s}_shoulder", f"{s}_elbow", f"{s}_wrist") for s in _SIDES},
-}
-LIMB_CHAINS["legs"] = LIMB_CHAINS["left_leg"] + LIMB_CHAINS["right_leg"]
-LIMB_CHAINS["arms"] = LIMB_CHAINS["left_arm"] + LIMB_CHAINS["right_arm"]
+from .skeleton import JOINT_NAMES, LIMB_CHAINS, NUM_JOINTS
 
 
 def known_to_joint_mask(known: Tensor, frames: int) -> Tensor:
@@ -27,8 +18,9 @@ def known_to_joint_mask(known: Tensor, frames: int) -> Tensor:
 
 
 def limb_span_mask(T: int, generator: torch.Generator) -> Tensor:
-    """Everything known but one limb (a leg, an arm, both legs or both arms; ``LIMB_CHAINS``) over one
-    span of T/8 to T/2 frames: motion completion where a limb went unseen. -> (T, D) bool."""
+    """Everything known but one limb's rotations (a leg, an arm, both legs or both arms;
+    ``skeleton.LIMB_CHAINS``) over one span of T/8 to T/2 frames: motion completion where a limb went
+    unseen. -> (T, D) bool."""
     names = sorted(LIMB_CHAINS)
     limb = names[int(torch.randint(0, len(names), (1,), generator=generator))]
     n = int(torch.randint(max(1, T // 8), max(2, T // 2 + 1), (1,), generator=generator))

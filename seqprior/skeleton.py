@@ -79,6 +79,14 @@ PARENTS = SKELETON.parents
 NUM_JOINTS = SKELETON.num_joints
 NUM_SCALES = len(SKELETON.scale_groups)
 
+# the joints whose rotations place a limb (a leg's from the hip down, an arm's from the shoulder down)
+LIMB_CHAINS: dict[str, tuple[str, ...]] = {
+    **{f"{s}_leg": (f"{s}_hip", f"{s}_knee", f"{s}_ankle", f"{s}_foot") for s in ("left", "right")},
+    **{f"{s}_arm": (f"{s}_shoulder", f"{s}_elbow", f"{s}_wrist") for s in ("left", "right")},
+}
+LIMB_CHAINS["legs"] = LIMB_CHAINS["left_leg"] + LIMB_CHAINS["right_leg"]
+LIMB_CHAINS["arms"] = LIMB_CHAINS["left_arm"] + LIMB_CHAINS["right_arm"]
+
 
 def scaled_offsets(scales: Tensor | None, skel: SkeletonDef = SKELETON, dtype=None, device=None) -> Tensor:
     """Bone offsets for per-clip bone-length scales.

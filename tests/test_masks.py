@@ -1,9 +1,9 @@
 """Known-value masks for training the prior's inpainting."""
 import torch
 
-from seqprior.masks import LIMB_CHAINS, limb_span_mask, sample_known_masks
+from seqprior.masks import limb_span_mask, sample_known_masks
 from seqprior.motion import CONTACTS, LOCAL_ROT, ROOT_POS, ROOT_ROT
-from seqprior.skeleton import JOINT_NAMES
+from seqprior.skeleton import JOINT_NAMES, LIMB_CHAINS
 
 
 def test_limb_span_mask_leaves_one_limb_unknown_over_one_span():
