@@ -27,8 +27,8 @@ from torch import Tensor
 
 from .camera import Camera
 from .ground import CONTACT_JOINTS, estimate_ground, foot_clearance, motion_contacts, to_world
-from .keypoint_formats import (CANONICAL, KeypointFormat, calibrated, load_format, marker_positions, rest_markers,
-                               to_canonical)
+from .keypoint_formats import (CANONICAL, FOOT_CONVENTION_SLOTS, KeypointFormat, calibrated, load_format,
+                               marker_positions, rest_markers, to_canonical)
 from .keypoints import resample_keypoints
 from .motion import (ROTATIONS, Motion, correction_from_keyframes, keyframes, motion_at, motion_from_keyframes,
                      resample_motion, resample_time, same_rate, smooth_motion, source_positions)
@@ -106,6 +106,15 @@ class FitConfig:
                                                 # scratch: hidden joints worse, so 0 there)
     calibrated_markers: bool = True             # explain the 2D by markers where a real body puts them
                                                 # (keypoint_formats.calibrated), not by ours
+    foot_keypoint_weight: float = 1.0           # factor on the confidence of the heel and toe keypoints:
+                                                # 2D sources put them on the foot's surface or on the ankle
+                                                # and toe joints (``FOOT_CONVENTION_SLOTS``), so they may
+                                                # pull the feet by centimetres the ankles do not. The
+                                                # refinement trusts them less (``ReconstructConfig.
+                                                # refine_foot_keypoints``); for the fit 0.3 was mixed (4
+                                                # held-out clips, 4 s, seeds 0-2: WA 2-9 mm lower, but
+                                                # hidden joints 158.0 -> 167.0, and PA clean 79.8 -> 81.3
+                                                # with the keypoints on the joints), so 1 there
     relinearise: int = 0                        # > 0: stage 2's points from a first-order model of FK, rebuilt
                                                 # at growing intervals of at most this many steps
                                                 # (``linearised_refinement``); 0: exact FK at every step
@@ -254,6 +263,16 @@ def feet_unseen(kp: Tensor, fmt: KeypointFormat, fps: float, reach_s: float = 0.
     seen = (to_canonical(kp, fmt)[..., FOOT_KEYPOINTS, 2] > 0).any(-1)               # (B, T)
     near = grow_in_time(seen[..., None], max(0, round(reach_s * fps)))[..., 0]
     return (~near).to(kp.dtype)
+
+
+def with_foot_weight(kp: Tensor, fmt: KeypointFormat, weight: float) -> Tensor:
+    """kp (B, T, K, 3) with the confidence of the format's heel and toe keypoints times ``weight``."""
+    if weight == 1.0:
+        return kp
+    feet = [k for k, s in enumerate(fmt.slots) if s in FOOT_CONVENTION_SLOTS]
+    out = kp.clone()
+    out[..., feet, 2] *= weight
+    return out
 
 
 def pixels_per_metre(kp: Tensor, fmt: KeypointFormat, cam: Camera) -> Tensor:
@@ -596,7 +615,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     T = kp.frames
     idx = keyframes(T, cfg.stride)
     fps_k = fps / max(1, cfg.stride)
-    obs = kp.data.float()[:, idx]                                              # (P, N, K, 3)
+    obs = with_foot_weight(kp.data.float()[:, idx], fmt, cfg.foot_keypoint_weight)   # (P, N, K, 3)
     sigma_px = residual_scale_px(obs, fmt, cam, cfg)                           # (P,)
     if init is None:
         start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator, sigma_px), None

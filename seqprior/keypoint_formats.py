@@ -87,6 +87,7 @@ CONVENTION_GROUPS = (
     (("LBigToe", "left_foot"), ("LSmallToe", "left_foot"), ("LHeel", "left_ankle"),
      ("RBigToe", "right_foot"), ("RSmallToe", "right_foot"), ("RHeel", "right_ankle")),
 )
+FOOT_CONVENTION_SLOTS = tuple(CANONICAL.names.index(name) for name, _ in CONVENTION_GROUPS[2])   # heels and toes
 
 
 @lru_cache(maxsize=None)

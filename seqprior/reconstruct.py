@@ -79,6 +79,16 @@ class ReconstructConfig:
                                      # joints 95.8 -> 95.2; frames missing PA 43.8 -> 43.4, accel 8.09 ->
                                      # 7.49; heavy noise PA / WA 46.0 / 74.5 -> 45.3 / 73.5 (docs/rounds.md)
     refine_anchor: float = 0.1       # weight keeping the refinement close to the prior's motion
+    refine_foot_keypoints: float = 0.3   # the refinement's factor on the heel and toe keypoints' confidence
+                                     # (``FitConfig.foot_keypoint_weight``): 2D sources put them on the
+                                     # foot's surface, as the calibrated markers do, or on the ankle and
+                                     # toe joints, and held to the markers at full weight those pull legs
+                                     # and depth off. Benchmark's 4 s held-out cases, seeds 0-2, clean WA
+                                     # at 0 / 0.1 / 0.3 / 0.5 / 1: keypoints on the joints 69.3 / 70.5 /
+                                     # 74.1 / 78.0 / 86.8 mm, ours 66.8 / 65.7 / 64.8 / 64.5 / 66.0 (PA
+                                     # 43.3 / 42.2 / 41.3 / 41.0 / 41.3); 0.3 against 1 with the legs
+                                     # hidden WA 110.8 -> 104.0 and 91.0 -> 91.1, frames missing 89.5 ->
+                                     # 78.5 and 70.3 -> 69.7 (docs/rounds.md)
     refine_relinearise: int = 16     # > 0: the last stage's points from a first-order model of FK, rebuilt
                                      # at growing intervals of at most this many steps
                                      # (``linearised_refinement``; 14 rebuilds in 100 steps); 0: exact FK
@@ -338,7 +348,8 @@ def refine_fit_config(cfg: ReconstructConfig):
                       stride=cfg.refine_stride, keep_detail=cfg.refine_keep_detail, sigma_m=cfg.refine_sigma_m,
                       relinearise=cfg.refine_relinearise, swap_ratio=cfg.refine_swap_ratio,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness,
-                      w_acc_pose=base.w_acc * cfg.refine_pose_smoothness)
+                      w_acc_pose=base.w_acc * cfg.refine_pose_smoothness,
+                      foot_keypoint_weight=cfg.refine_foot_keypoints)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
     return fit_cfg

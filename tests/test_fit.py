@@ -311,3 +311,40 @@ def test_refinement_pose_smoothness_takes_the_2d_jitter_out_of_the_poses():
         wa.append(metrics.wa_mpjpe(j[:, LIMBS], gt))
     assert pose_acc[1] < 0.8 * pose_acc[0], pose_acc          # 4.07 -> 2.69 mm / frame^2 when written
     assert wa[1] < wa[0] + 1.0, wa                             # 48.9 -> 44.4 mm
+
+
+def test_foot_weight_scales_only_the_heel_and_toe_confidences():
+    from seqprior.fit import with_foot_weight
+    body25 = load_format("body25")
+    kp = torch.rand(1, 5, 25, 3, generator=torch.Generator().manual_seed(0))
+    out = with_foot_weight(kp, body25, 0.3)
+    feet = [body25.names.index(n) for n in ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")]
+    rest = [k for k in range(25) if k not in feet]
+    assert torch.allclose(out[..., feet, 2], 0.3 * kp[..., feet, 2])
+    assert torch.equal(out[..., rest, :], kp[..., rest, :]) and torch.equal(out[..., :2], kp[..., :2])
+    coco17 = load_format("coco17")                           # no foot keypoints: nothing to weigh
+    kp17 = torch.rand(1, 5, 17, 3)
+    assert torch.equal(with_foot_weight(kp17, coco17, 0.3), kp17)
+
+
+def test_refinement_trusts_heels_and_toes_less_where_the_2d_puts_them_on_the_joints():
+    """A converter from mocap puts the heels and toes on the ankle and toe joints, not on the foot's surface
+    where the calibrated markers are: held to them at full weight the refinement bends the legs and moves
+    the body; ``refine_foot_keypoints`` lets the ankles and knees decide."""
+    from seqprior.keypoint_formats import convention_shifts
+    from seqprior.reconstruct import ReconstructConfig, refine
+    m = walk(T=40)
+    pos, glob = m.fk()
+    feet_on_joints = convention_shifts()[2]                  # the heel and toe group (CONVENTION_GROUPS)
+    uv, _ = CAM.project(marker_positions(pos, glob, load_format("body25"), residual=feet_on_joints))
+    uv = uv + torch.randn(uv.shape, generator=torch.Generator().manual_seed(0))
+    kp = Keypoints(torch.cat([uv, torch.full_like(uv[..., :1], 0.9)], -1), "body25", m.fps, 1920, 1080)
+    gt = m.joint_positions()[:, LIMBS]
+    pa, wa = [], []
+    for w in (1.0, ReconstructConfig().refine_foot_keypoints):
+        cfg = replace(ReconstructConfig(), refine_foot_keypoints=w, refine_root_iters=30, refine_iters=40)
+        j = refine(m, kp, CAM, cfg).joint_positions()[:, LIMBS]
+        pa.append(metrics.pa_mpjpe(j, gt))
+        wa.append(metrics.wa_mpjpe(j, gt))
+    assert pa[1] < 0.9 * pa[0], pa                           # 34.8 -> 28.2 mm when written
+    assert wa[1] < 0.9 * wa[0], wa                           # 42.4 -> 35.0 mm
