@@ -27,7 +27,7 @@ from .bvh import BVHError, bvh_forward_kinematics, read_bvh
 from .files import check_writable
 from .camera import Camera
 from .ground import CONTACT_JOINTS, foot_clearance, foot_contacts
-from .keypoint_formats import CANONICAL, convention_shifts, load_format, marker_positions
+from .keypoint_formats import CANONICAL, FORMATS, convention_shifts, load_format, marker_positions
 from .keypoints import Keypoints
 from .mocap_markers import LIMB_JOINTS, source_feet, source_keypoints, source_limb_joints
 from .motion import Motion
@@ -45,8 +45,9 @@ Method = Callable[[Keypoints, Camera], Motion]
 
 @dataclass
 class Clip:
-    """Ground truth of one clip in a camera's gravity-view frame. markers (T, K, 3), limbs (T, 12, 3),
-    feet (T, 4, 3) in contact order; ground_y the ground height (-camera height)."""
+    """Ground truth of one clip in a camera's gravity-view frame. markers (T, K, 3) of keypoint format
+    ``keypoint_format``, limbs (T, 12, 3), feet (T, 4, 3) in contact order; ground_y the ground height
+    (-camera height)."""
     name: str
     markers: Tensor
     limbs: Tensor
@@ -54,6 +55,7 @@ class Clip:
     cam: Camera
     ground_y: float
     fps: float = FPS
+    keypoint_format: str = FORMAT
 
 
 @dataclass
@@ -104,9 +106,9 @@ def keypoint_shift(on_joints: bool) -> Tensor | None:
 
 
 def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS,
-             heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False) -> Clip:
-    """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle;
-    ``on_joints``: its keypoints as ``keypoint_shift`` says."""
+             heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False, fmt: str = FORMAT) -> Clip:
+    """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle, its
+    keypoints in format ``fmt``; ``on_joints``: those as ``keypoint_shift`` says."""
     clip = read_bvh(path)
     pos, glob = bvh_forward_kinematics(clip)
     n = int(round(clip.frames / clip.fps * fps))
@@ -114,17 +116,18 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
     t = (torch.arange(keep) + (n - keep) // 2) / fps
     idx = (t * clip.fps).round().long().clamp(max=clip.frames - 1)
     pos, glob = pos[idx], glob[idx]
-    parts = [source_keypoints(pos, clip.names, FORMAT, glob, keypoint_shift(on_joints)),
+    parts = [source_keypoints(pos, clip.names, fmt, glob, keypoint_shift(on_joints)),
              source_limb_joints(pos, clip.names), source_feet(pos, clip.names)]
     gv, cam, ground = place_camera(torch.cat(parts, 1), gen, heights=heights)
     markers, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
-    return Clip(path.stem, markers, limbs, feet, cam, ground, fps)
+    return Clip(path.stem, markers, limbs, feet, cam, ground, fps, fmt)
 
 
 def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS,
-                    heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False) -> list[Clip]:
+                    heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False,
+                    fmt_name: str = FORMAT) -> list[Clip]:
     """Held-out procedural clips (``seqprior.synthetic``; generator seeded in the validation stream),
-    made at 30 fps and resampled to ``fps``; ``on_joints`` as in ``bvh_clip``."""
+    made at 30 fps and resampled to ``fps``; ``on_joints`` and the format as in ``bvh_clip``."""
     from .data import VALIDATION_SEED_OFFSET
     from .motion import resample_motion
     from .synthetic import SyntheticConfig, generate
@@ -132,15 +135,16 @@ def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps
     motion = generate(n, SyntheticConfig(frames=int(round(seconds * FPS)), fps=FPS), g)[0]
     motion = motion if fps == FPS else resample_motion(motion, fps)
     pos, glob = motion.fk()
-    fmt, shift = load_format(FORMAT), keypoint_shift(on_joints)
-    markers = marker_positions(pos, glob, fmt, motion.scales[:, :1].expand(-1, pos.shape[1]),
-                               None if shift is None else shift[list(fmt.slots)])
+    fmt, shift = load_format(fmt_name), keypoint_shift(on_joints)
+    if shift is not None:                          # per keypoint of the format; none where it has no slot
+        shift = torch.stack([shift[s] if s >= 0 else shift.new_zeros(3) for s in fmt.slots])
+    markers = marker_positions(pos, glob, fmt, motion.scales[:, :1].expand(-1, pos.shape[1]), shift)
     out = []
     for i in range(n):
         parts = [markers[i], pos[i][:, LIMB_IDS], pos[i][:, CONTACT_JOINTS]]
         gv, cam, ground = place_camera(torch.cat(parts, 1).detach(), gen, heights=heights)
         m, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
-        out.append(Clip(f"synthetic_{seed}_{i}", m, limbs, feet, cam, ground, fps))
+        out.append(Clip(f"synthetic_{seed}_{i}", m, limbs, feet, cam, ground, fps, fmt_name))
     return out
 
 
@@ -156,7 +160,7 @@ def _limb_keypoint_ids(fmt_name: str) -> list[list[int]]:
 def make_case(clip: Clip, scenario: str, seed: int) -> Case:
     """Project the clip's markers and corrupt them per scenario (seeded)."""
     g = torch.Generator().manual_seed(seed)
-    fmt = load_format(FORMAT)
+    fmt = load_format(clip.keypoint_format)
     uv, z = clip.cam.project(clip.markers)
     kp = torch.cat([uv, torch.full_like(uv[..., :1], 0.9)], -1)[None]          # (1, T, K, 3)
     kp = obs._missing(kp, (z < 0.3)[None])
@@ -177,8 +181,8 @@ def make_case(clip: Clip, scenario: str, seed: int) -> Case:
     kp = obs.truncate_to_image(kp, clip.cam.width, clip.cam.height)
     # a limb joint counts as hidden in a frame when none of its keypoints was seen
     vis = kp[0, ..., 2] > 0
-    hidden = torch.stack([~vis[:, ids].any(-1) for ids in _limb_keypoint_ids(FORMAT)], -1)
-    return Case(clip, scenario, Keypoints(kp, FORMAT, clip.fps, clip.cam.width, clip.cam.height, clip.name), hidden)
+    hidden = torch.stack([~vis[:, ids].any(-1) for ids in _limb_keypoint_ids(fmt.name)], -1)
+    return Case(clip, scenario, Keypoints(kp, fmt.name, clip.fps, clip.cam.width, clip.cam.height, clip.name), hidden)
 
 
 # ------------------------------------------------------------------------------------------- metrics
@@ -313,7 +317,7 @@ def scaling_run(methods: dict[str, Method], clip: Clip, lengths: list[float], se
         reps = -(-n // clip.markers.shape[0])
         loop = lambda x: x.repeat(reps, 1, 1)[:n]  # noqa: E731
         long = Clip(f"{clip.name}_loop{seconds:g}s", loop(clip.markers), loop(clip.limbs), loop(clip.feet),
-                    clip.cam, clip.ground_y, clip.fps)
+                    clip.cam, clip.ground_y, clip.fps, clip.keypoint_format)
         case = make_case(long, "clean", seed)
         for name, m in methods.items():
             t0, c0 = time.perf_counter(), time.process_time()
@@ -351,7 +355,8 @@ def write_plots(out: Path, summary: list[dict], scaling: list[dict]) -> None:
 
 def build_clips(args, gen: torch.Generator) -> list[Clip]:
     heights, on_joints = tuple(args.camera_height), args.keypoints == "joints"
-    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights, on_joints) \
+    clips = synthetic_clips(args.synthetic, args.max_seconds, args.seed, gen, args.fps, heights, on_joints,
+                            args.format) \
         if args.synthetic else []
     files = sorted(Path(args.bvh).glob("*.bvh")) if Path(args.bvh).is_dir() else []
     if not files:
@@ -365,7 +370,7 @@ def build_clips(args, gen: torch.Generator) -> list[Clip]:
     for f in files[:2] if args.quick else files:
         print(f"bench: loading {f.name}", flush=True)
         try:
-            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps, heights, on_joints))
+            clips.append(bvh_clip(f, args.max_seconds, gen, args.fps, heights, on_joints, args.format))
         except (BVHError, ValueError) as e:
             print(f"bench: skipping {f.name}: {e}", file=sys.stderr)
     return clips
@@ -394,6 +399,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--keypoints", choices=("markers", "joints"), default="markers",
                     help="where the 2D keypoints sit on the body: our detector-like markers (hips above and "
                          "outside the hip joints), or the hips, neck, heels and toes on their joints")
+    ap.add_argument("--format", choices=FORMATS, default=FORMAT,
+                    help=f"the 2D keypoints' format (default {FORMAT}); the keypoints a format lacks are not given")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma-separated, of {', '.join(SCENARIOS)}")
     ap.add_argument("--methods", default="prior,fit", help="which of prior, fit to run")
     ap.add_argument("--steps-list", default="10,50", help="extra prior step counts")

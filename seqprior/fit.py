@@ -115,6 +115,13 @@ class FitConfig:
                                                 # held-out clips, 4 s, seeds 0-2: WA 2-9 mm lower, but
                                                 # hidden joints 158.0 -> 167.0, and PA clean 79.8 -> 81.3
                                                 # with the keypoints on the joints), so 1 there
+    unslotted_keypoint_weight: float = 1.0      # the same for keypoints without a canonical slot (MediaPipe's
+                                                # hands, mouth and inner and outer eyes): no calibration places
+                                                # them and the prior and lifter never see them. The
+                                                # refinement leaves them out (``ReconstructConfig.
+                                                # refine_unslotted_keypoints``); for the fit 0 was mixed
+                                                # (4 held-out clips, MediaPipe 2D, 4 s, seeds 0-2: WA 4.9-15.6
+                                                # mm lower, hidden joints 160.6 -> 164.5), so 1 there
     relinearise: int = 0                        # > 0: stage 2's points from a first-order model of FK, rebuilt
                                                 # at growing intervals of at most this many steps
                                                 # (``linearised_refinement``); 0: exact FK at every step
@@ -265,13 +272,16 @@ def feet_unseen(kp: Tensor, fmt: KeypointFormat, fps: float, reach_s: float = 0.
     return (~near).to(kp.dtype)
 
 
-def with_foot_weight(kp: Tensor, fmt: KeypointFormat, weight: float) -> Tensor:
-    """kp (B, T, K, 3) with the confidence of the format's heel and toe keypoints times ``weight``."""
-    if weight == 1.0:
+def weighted_keypoints(kp: Tensor, fmt: KeypointFormat, cfg: FitConfig) -> Tensor:
+    """kp (B, T, K, 3) of format ``fmt`` with the confidences of its heel and toe keypoints times
+    ``cfg.foot_keypoint_weight`` and of its keypoints without a canonical slot times
+    ``cfg.unslotted_keypoint_weight``."""
+    factor = [cfg.unslotted_keypoint_weight if s < 0 else cfg.foot_keypoint_weight if s in FOOT_CONVENTION_SLOTS
+              else 1.0 for s in fmt.slots]
+    if all(f == 1.0 for f in factor):
         return kp
-    feet = [k for k, s in enumerate(fmt.slots) if s in FOOT_CONVENTION_SLOTS]
     out = kp.clone()
-    out[..., feet, 2] *= weight
+    out[..., 2] *= kp.new_tensor(factor)
     return out
 
 
@@ -615,7 +625,7 @@ def fit(kp, cam: Camera, cfg: FitConfig = FitConfig(), init: Motion | None = Non
     T = kp.frames
     idx = keyframes(T, cfg.stride)
     fps_k = fps / max(1, cfg.stride)
-    obs = with_foot_weight(kp.data.float()[:, idx], fmt, cfg.foot_keypoint_weight)   # (P, N, K, 3)
+    obs = weighted_keypoints(kp.data.float()[:, idx], fmt, cfg)                # (P, N, K, 3)
     sigma_px = residual_scale_px(obs, fmt, cam, cfg)                           # (P,)
     if init is None:
         start, anchor = _start_from_scratch(obs, fmt, cam, cfg, fps_k, generator, sigma_px), None

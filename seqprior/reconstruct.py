@@ -89,6 +89,13 @@ class ReconstructConfig:
                                      # 43.3 / 42.2 / 41.3 / 41.0 / 41.3); 0.3 against 1 with the legs
                                      # hidden WA 110.8 -> 104.0 and 91.0 -> 91.1, frames missing 89.5 ->
                                      # 78.5 and 70.3 -> 69.7 (docs/rounds.md)
+    refine_unslotted_keypoints: float = 0.0  # the same for keypoints without a canonical slot, which no
+                                     # calibration places and the prior and lifter never see (MediaPipe's
+                                     # hands, mouth, inner and outer eyes; ``FitConfig.
+                                     # unslotted_keypoint_weight``): the benchmark's 4 s held-out cases in
+                                     # MediaPipe-33, seeds 0-2, at 1 / 0.3 / 0: clean PA / WA 47.1 / 76.8,
+                                     # 41.8 / 69.7, 41.2 / 70.7 mm, legs hidden 54.1 / 114.3, 51.2 / 98.4,
+                                     # 51.2 / 95.5; seeds 3-5 at 1 / 0: clean 44.4 / 73.2 -> 38.9 / 64.1
     refine_relinearise: int = 16     # > 0: the last stage's points from a first-order model of FK, rebuilt
                                      # at growing intervals of at most this many steps
                                      # (``linearised_refinement``; 14 rebuilds in 100 steps); 0: exact FK
@@ -349,7 +356,8 @@ def refine_fit_config(cfg: ReconstructConfig):
                       relinearise=cfg.refine_relinearise, swap_ratio=cfg.refine_swap_ratio,
                       w_vel=base.w_vel * cfg.refine_smoothness, w_acc=base.w_acc * cfg.refine_smoothness,
                       w_acc_pose=base.w_acc * cfg.refine_pose_smoothness,
-                      foot_keypoint_weight=cfg.refine_foot_keypoints)
+                      foot_keypoint_weight=cfg.refine_foot_keypoints,
+                      unslotted_keypoint_weight=cfg.refine_unslotted_keypoints)
     if not cfg.refine_pose_terms:
         fit_cfg = replace(fit_cfg, w_pose=0.0, w_limits=0.0, w_rot_smooth=0.0, w_upright=0.0)
     return fit_cfg

@@ -331,3 +331,20 @@ def test_benchmark_keypoints_on_joints_sit_on_the_source_joints(bvh_dir):
         assert float((ours[:, k] - pos[:, j]).norm(dim=-1).min()) > 0.03
     same = [CANONICAL.names.index(n) for n in ("Nose", "RShoulder", "LWrist", "RKnee", "LAnkle")]
     assert torch.equal(moved[:, same], ours[:, same]) and keypoint_shift(False) is None
+
+
+def test_benchmark_cases_in_another_keypoint_format(bvh_dir):
+    """``bench --format``: the clip's markers, the case's keypoints and which limb joints count as hidden
+    all in that format (MediaPipe-33 here: its own 33 keypoints, no neck or mid-hip)."""
+    from seqprior import bench
+    path = Path(bvh_dir) / "05_01.bvh"
+    ours = bench.bvh_clip(path, 1.0, torch.Generator().manual_seed(0))
+    mp = bench.bvh_clip(path, 1.0, torch.Generator().manual_seed(0), fmt="mediapipe33")
+    assert ours.markers.shape[1] == 25 and mp.markers.shape[1] == 33 and mp.keypoint_format == "mediapipe33"
+    assert mp.limbs.shape == ours.limbs.shape and mp.ground_y == ours.ground_y   # the camera is fitted to the markers
+    case = bench.make_case(mp, "legs_hidden", 0)
+    assert case.kp.format == "mediapipe33" and case.kp.data.shape[2] == 33
+    T = case.kp.frames
+    knees = [i for i, n in enumerate(bench.LIMB_JOINTS) if "knee" in n]
+    assert case.hidden[int(0.5 * T), knees].all() and not case.hidden[0].any()
+    assert bench.parse_args(["--format", "mediapipe33"]).format == "mediapipe33"

@@ -313,18 +313,27 @@ def test_refinement_pose_smoothness_takes_the_2d_jitter_out_of_the_poses():
     assert wa[1] < wa[0] + 1.0, wa                             # 48.9 -> 44.4 mm
 
 
-def test_foot_weight_scales_only_the_heel_and_toe_confidences():
-    from seqprior.fit import with_foot_weight
+def test_keypoint_weights_scale_only_the_heel_toe_and_unslotted_confidences():
+    from seqprior.fit import weighted_keypoints
+    cfg = FitConfig(foot_keypoint_weight=0.3, unslotted_keypoint_weight=0.0)
     body25 = load_format("body25")
     kp = torch.rand(1, 5, 25, 3, generator=torch.Generator().manual_seed(0))
-    out = with_foot_weight(kp, body25, 0.3)
+    out = weighted_keypoints(kp, body25, cfg)
     feet = [body25.names.index(n) for n in ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel")]
     rest = [k for k in range(25) if k not in feet]
     assert torch.allclose(out[..., feet, 2], 0.3 * kp[..., feet, 2])
     assert torch.equal(out[..., rest, :], kp[..., rest, :]) and torch.equal(out[..., :2], kp[..., :2])
-    coco17 = load_format("coco17")                           # no foot keypoints: nothing to weigh
+    coco17 = load_format("coco17")                           # no foot keypoints, all slotted: nothing to weigh
     kp17 = torch.rand(1, 5, 17, 3)
-    assert torch.equal(with_foot_weight(kp17, coco17, 0.3), kp17)
+    assert torch.equal(weighted_keypoints(kp17, coco17, cfg), kp17)
+    mp = load_format("mediapipe33")
+    kp33 = torch.rand(1, 5, 33, 3) + 0.1
+    out33 = weighted_keypoints(kp33, mp, cfg)[..., 2]
+    for k, name in enumerate(mp.names):
+        want = 0.3 if name.endswith(("heel", "foot_index")) else 0.0 if name.startswith("mouth") or \
+            name.endswith(("pinky", "_index", "thumb", "_inner", "_outer")) else 1.0
+        assert torch.allclose(out33[..., k], want * kp33[..., k, 2]), name
+    assert torch.equal(weighted_keypoints(kp33, mp, FitConfig()), kp33)   # the fit's defaults: as given
 
 
 def test_refinement_trusts_heels_and_toes_less_where_the_2d_puts_them_on_the_joints():

@@ -142,7 +142,7 @@ def test_evaluate_case_scores_a_perfect_method():
                                   ["--bvh", "no/such/dir"], ["--checkpoint", "no/such.pt"],
                                   ["--scenarios", "clean,rain"],
                                   ["--methods", "prior,magic"], ["--max-seconds", "0"], ["--threads", "0"],
-                                  ["--out", "/proc/bench_out"], ["--out", __file__]])
+                                  ["--out", "/proc/bench_out"], ["--out", __file__], ["--format", "openpose"]])
 def test_bench_refuses_bad_arguments(argv, capsys):
     from seqprior import bench
     with pytest.raises(SystemExit) as e:
