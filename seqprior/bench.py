@@ -106,9 +106,9 @@ def keypoint_shift(on_joints: bool) -> Tensor | None:
 
 
 def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = FPS,
-             heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False, fmt: str = FORMAT) -> Clip:
+             heights: tuple[float, float] = CAMERA_HEIGHTS, on_joints: bool = False, fmt_name: str = FORMAT) -> Clip:
     """A BVH clip resampled to ``fps`` (nearest frames), at most ``max_seconds`` from its middle, its
-    keypoints in format ``fmt``; ``on_joints``: those as ``keypoint_shift`` says."""
+    keypoints in format ``fmt_name``; ``on_joints``: those as ``keypoint_shift`` says."""
     clip = read_bvh(path)
     pos, glob = bvh_forward_kinematics(clip)
     n = int(round(clip.frames / clip.fps * fps))
@@ -116,11 +116,11 @@ def bvh_clip(path: Path, max_seconds: float, gen: torch.Generator, fps: float = 
     t = (torch.arange(keep) + (n - keep) // 2) / fps
     idx = (t * clip.fps).round().long().clamp(max=clip.frames - 1)
     pos, glob = pos[idx], glob[idx]
-    parts = [source_keypoints(pos, clip.names, fmt, glob, keypoint_shift(on_joints)),
+    parts = [source_keypoints(pos, clip.names, fmt_name, glob, keypoint_shift(on_joints)),
              source_limb_joints(pos, clip.names), source_feet(pos, clip.names)]
     gv, cam, ground = place_camera(torch.cat(parts, 1), gen, heights=heights)
     markers, limbs, feet = _split_gt(gv, [p.shape[1] for p in parts])
-    return Clip(path.stem, markers, limbs, feet, cam, ground, fps, fmt)
+    return Clip(path.stem, markers, limbs, feet, cam, ground, fps, fmt_name)
 
 
 def synthetic_clips(n: int, seconds: float, seed: int, gen: torch.Generator, fps: float = FPS,

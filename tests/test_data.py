@@ -339,7 +339,7 @@ def test_benchmark_cases_in_another_keypoint_format(bvh_dir):
     from seqprior import bench
     path = Path(bvh_dir) / "05_01.bvh"
     ours = bench.bvh_clip(path, 1.0, torch.Generator().manual_seed(0))
-    mp = bench.bvh_clip(path, 1.0, torch.Generator().manual_seed(0), fmt="mediapipe33")
+    mp = bench.bvh_clip(path, 1.0, torch.Generator().manual_seed(0), fmt_name="mediapipe33")
     assert ours.markers.shape[1] == 25 and mp.markers.shape[1] == 33 and mp.keypoint_format == "mediapipe33"
     assert mp.limbs.shape == ours.limbs.shape and mp.ground_y == ours.ground_y   # the camera is fitted to the markers
     case = bench.make_case(mp, "legs_hidden", 0)
