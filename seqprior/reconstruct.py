@@ -11,8 +11,8 @@ their context better than the prior's inpainting), the skeleton re-aimed
 through them -> the root of frames without any detection put on the line between their neighbours'
 -> a short robust refinement against the 2D (calibrated markers, the heels and toes trusted less,
 keypoints without a canonical slot left out, bone scales estimated here, on every 2nd frame, its
-changes spread to the frames between) anchored to those poses -> ground from foot contacts -> world frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's
-depth pulled towards the line between the run's neighbours, fading with the distance from them -> the
+changes spread to the frames between) anchored to those poses -> ground from foot contacts -> world
+frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's depth pulled towards the line between the run's neighbours, fading with the distance from them -> the
 root of long runs of empty frames on the line between their neighbours' again. Without a lifter,
 hidden joints and empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the prior's.
 """
