@@ -12,9 +12,11 @@ through them -> the root of frames without any detection put on the line between
 -> a short robust refinement against the 2D (calibrated markers, the heels and toes trusted less,
 keypoints without a canonical slot left out, bone scales estimated here, on every 2nd frame, its
 changes spread to the frames between) anchored to those poses -> ground from foot contacts -> world
-frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's depth pulled towards the line between the run's neighbours, fading with the distance from them -> the
-root of long runs of empty frames on the line between their neighbours' again. Without a lifter,
-hidden joints and empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the prior's.
+frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's depth pulled
+towards the line between the run's neighbours, fading with the distance from them -> the root of long
+runs of empty frames on the line between their neighbours' again. Without a lifter, hidden joints and
+empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the
+prior's.
 """
 from __future__ import annotations
 
