@@ -6,6 +6,7 @@ section optional, overriding ``LifterRun``'s defaults field by field (the data s
 """
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -35,10 +36,16 @@ class LifterTrainConfig:
     val_windows: int = 64
     ckpt_every: int = 200
     seed: int = 0
+    average_from: int = 0            # > 0: the lifter validated, saved and attached is the running mean of
+                                     # the weights after every step from this one on (stochastic weight
+                                     # averaging, Izmailov et al. 2018: a flatter optimum than the last
+                                     # step's, at no cost at test time); 0: the last step's weights
 
     def __post_init__(self):
         if self.steps < 1:
             raise ValueError(f"train steps must be at least 1, got {self.steps}")
+        if self.average_from < 0:
+            raise ValueError(f"average_from must be 0 (off) or a step, got {self.average_from}")
 
 
 def _default_data():
@@ -120,6 +127,7 @@ class LifterTrainer:
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
         self.data = TrainingData(run.data, seed=tc.seed + 1)
         self.step, self.history = 0, {"step": [], "loss": [], "val": []}
+        self.averaged, self.averaged_count = None, 0      # the running mean of the weights (average_from)
         if resume and (self.out / "last.pt").exists():
             self._load(self.out / "last.pt")
         elif init is not None:
@@ -145,17 +153,36 @@ class LifterTrainer:
         ck = load_checkpoint(path)
         if _without_steps(ck["config"]) != _without_steps(self.r.to_dict()):
             raise ValueError(f"{path}: --resume with a different lifter config (only steps may change)")
-        self.model.load_state_dict(ck["lifter"]["weights"])
+        self.model.load_state_dict(ck.get("train_weights", ck["lifter"]["weights"]))
+        self.averaged_count = int(ck.get("averaged_count", 0))
+        if self.averaged_count:
+            self.averaged = copy.deepcopy(self.model)
+            self.averaged.load_state_dict(ck["lifter"]["weights"])
         self.opt.load_state_dict(ck["optimizer"])
         self.step, self.history = int(ck["step"]), ck["history"]
         self.data.set_state(ck["rng"]["data"])
         torch.set_rng_state(ck["rng"]["torch"])
         self.log(f"resumed from {path} at step {self.step}")
 
+    @property
+    def lifter(self) -> Lifter:
+        """The run's answer: the averaged weights once averaging has begun, else the last step's."""
+        return self.averaged if self.averaged is not None else self.model
+
+    @torch.no_grad()
+    def _average_in(self) -> None:
+        """Fold the current weights into the running mean (every step from ``average_from`` on)."""
+        if self.averaged is None:
+            self.averaged = copy.deepcopy(self.model)
+        self.averaged_count += 1
+        for a, p in zip(self.averaged.parameters(), self.model.parameters()):
+            a.add_((p - a) / self.averaged_count)
+
     def save(self) -> None:
         save_checkpoint(self.out / "last.pt", {
             "config": self.r.to_dict(), "step": self.step, "history": self.history,
-            "lifter": {"config": self.r.lifter.to_dict(), "weights": self.model.state_dict()},
+            "lifter": {"config": self.r.lifter.to_dict(), "weights": self.lifter.state_dict()},
+            "train_weights": self.model.state_dict(), "averaged_count": self.averaged_count,
             "optimizer": self.opt.state_dict(),
             "rng": {"data": self.data.get_state(), "torch": torch.get_rng_state()}})
 
@@ -177,12 +204,14 @@ class LifterTrainer:
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)
                 self.opt.step()
                 self.step += 1
+                if tc.average_from and self.step >= tc.average_from:
+                    self._average_in()
                 loss = float(value.detach())
                 self.history["step"].append(self.step)
                 self.history["loss"].append(loss)
                 bar.update(1, loss_mm=loss * 1000, s_per_step=time.time() - t0)
                 if self.step % tc.val_every == 0 or self.step == tc.steps:
-                    v = validate_lifter(self.model, self.val)
+                    v = validate_lifter(self.lifter, self.val)
                     self.history["val"].append({"step": self.step, **v})
                     self.log(f"step {self.step}: " + json.dumps(v))
                 if self.step % tc.ckpt_every == 0 or self.step == tc.steps:

@@ -82,6 +82,32 @@ def test_resume_matches_uninterrupted_and_attach_loads_with_the_prior(tmp_path):
         assert torch.allclose(a, b.float(), atol=1e-2, rtol=1e-2)     # fp16 storage
 
 
+def test_weight_averaging_is_the_mean_of_the_steps_and_resumes(tmp_path):
+    quiet = dict(log=lambda *a: None)
+    run = replace(_run(steps=4), train=replace(_run().train, steps=4, average_from=3))
+    stepwise = LifterTrainer(run, tmp_path / "stepwise", **quiet)
+    stepwise.run(stop_at=3)
+    w3 = {k: v.clone() for k, v in stepwise.model.state_dict().items()}
+    stepwise.run()
+    w4 = stepwise.model.state_dict()
+    assert stepwise.averaged_count == 2
+    for k, v in stepwise.lifter.state_dict().items():
+        assert torch.allclose(v, 0.5 * (w3[k] + w4[k]), atol=1e-7)
+        assert not torch.equal(v, w4[k]) or torch.equal(w3[k], w4[k])
+    saved = load_checkpoint(tmp_path / "stepwise" / "last.pt")
+    for k, v in stepwise.lifter.state_dict().items():
+        assert torch.equal(saved["lifter"]["weights"][k], v)              # the averaged lifter is what ships
+        assert torch.equal(saved["train_weights"][k], w4[k])
+    killed = LifterTrainer(run, tmp_path / "killed", **quiet)
+    killed.run(stop_at=2)
+    resumed = LifterTrainer(run, tmp_path / "killed", resume=True, **quiet)
+    resumed.run()
+    for a, b in zip(stepwise.lifter.state_dict().values(), resumed.lifter.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="average_from"):
+        LifterTrainConfig(average_from=-1)
+
+
 def test_joint_visibility_follows_the_keypoints():
     vis = torch.ones(3, 25)
     vis[1, [13, 14, 19, 20, 21]] = 0        # left knee, ankle and foot keypoints
