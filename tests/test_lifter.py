@@ -84,26 +84,29 @@ def test_resume_matches_uninterrupted_and_attach_loads_with_the_prior(tmp_path):
 
 def test_weight_averaging_is_the_mean_of_the_steps_and_resumes(tmp_path):
     quiet = dict(log=lambda *a: None)
-    run = replace(_run(steps=4), train=replace(_run().train, steps=4, average_from=3))
+    run = replace(_run(steps=5), train=replace(_run().train, steps=5, average_from=3, ckpt_every=1))
     stepwise = LifterTrainer(run, tmp_path / "stepwise", **quiet)
-    stepwise.run(stop_at=3)
-    w3 = {k: v.clone() for k, v in stepwise.model.state_dict().items()}
-    stepwise.run()
-    w4 = stepwise.model.state_dict()
-    assert stepwise.averaged_count == 2
+    seen = []
+    for stop in (3, 4, 5):
+        stepwise.run(stop_at=stop)
+        seen.append({k: v.clone() for k, v in stepwise.model.state_dict().items()})
+    assert stepwise.averaged_count == 3
     for k, v in stepwise.lifter.state_dict().items():
-        assert torch.allclose(v, 0.5 * (w3[k] + w4[k]), atol=1e-7)
-        assert not torch.equal(v, w4[k]) or torch.equal(w3[k], w4[k])
+        assert torch.allclose(v, sum(w[k] for w in seen) / 3, atol=1e-6)
+    changed = [k for k in seen[0] if not torch.equal(seen[0][k], seen[2][k])]
+    assert changed and not all(torch.equal(stepwise.lifter.state_dict()[k], seen[2][k]) for k in changed)
     saved = load_checkpoint(tmp_path / "stepwise" / "last.pt")
     for k, v in stepwise.lifter.state_dict().items():
         assert torch.equal(saved["lifter"]["weights"][k], v)              # the averaged lifter is what ships
-        assert torch.equal(saved["train_weights"][k], w4[k])
-    killed = LifterTrainer(run, tmp_path / "killed", **quiet)
-    killed.run(stop_at=2)
-    resumed = LifterTrainer(run, tmp_path / "killed", resume=True, **quiet)
-    resumed.run()
-    for a, b in zip(stepwise.lifter.state_dict().values(), resumed.lifter.state_dict().values()):
-        assert torch.equal(a, b)
+        assert torch.equal(saved["train_weights"][k], seen[2][k])
+    for stop in (2, 4):                     # killed before averaging began, and with two steps averaged
+        killed = LifterTrainer(run, tmp_path / f"killed{stop}", **quiet)
+        killed.run(stop_at=stop)
+        resumed = LifterTrainer(run, tmp_path / f"killed{stop}", resume=True, **quiet)
+        assert resumed.averaged_count == max(0, stop - 2)
+        resumed.run()
+        for a, b in zip(stepwise.lifter.state_dict().values(), resumed.lifter.state_dict().values()):
+            assert torch.equal(a, b)
     with pytest.raises(ValueError, match="average_from"):
         LifterTrainConfig(average_from=-1)
 
