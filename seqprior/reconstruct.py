@@ -30,6 +30,7 @@ from .cleanup import plant_feet, unknown_runs
 from .diffusion import as_generator
 from .keypoint_formats import CANONICAL
 from .keypoints import resample_keypoints
+from .leg_retrieval import retrieve_legs
 from .lifter import lift_mirrored
 from .losses import fk_features, marker_directions
 from .motion import FEATURE_DIM, Motion, interpolate_frames, resample_motion, same_rate, smooth_in_time
@@ -167,6 +168,10 @@ class ReconstructConfig:
                                      # 4 s held-out, legs hidden: hidden joints 105.4 -> 95.0 mm; runs
                                      # of any length, 1: frames missing hidden joints 54.0 -> 63.6, WA
                                      # 65.8 -> 71.7: the short gaps' blind pass sees too little)
+    retrieve_legs: bool = True       # the lifter's unseen leg joints moved towards the legs of the visible
+                                     # frames whose upper body matches, a second or more away
+                                     # (``leg_retrieval``: the clip's own repetitions; nine 4 s held-out
+                                     # segments, legs hidden: hidden joints 101.4 -> 96.5 mm)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
 
@@ -260,6 +265,8 @@ def lift_targets(prior, rays: Tensor, vis: Tensor, seen: Tensor, cfg: Reconstruc
             seen_blind = joint_visibility(vis_blind.clamp(0, 1)) > 0
             blind = lifted_joints(prior.lifter, rays, vis_blind, cfg)
             joints = border_corrected(joints, blind, seen > 0, seen_blind, n, ring)
+    if cfg.retrieve_legs:
+        joints = torch.stack([retrieve_legs(joints[p], seen[p], prior.fps) for p in range(joints.shape[0])])
     return JointTargets(joints, seen, cfg.lift_weight)
 
 
