@@ -6,8 +6,8 @@ most likely has that frame's legs too: the arms' swing and the hips' sway give t
 for each frame with a leg joint unseen, the ``k`` visible frames whose upper-body features are
 nearest (root-relative joints and their velocities, in the hips' heading frame, so that a turn does
 not matter) give their legs, weighted by a softmax of the distance, and the unseen joints move
-towards them as far as the best match is close: all the way below ``gate[0]``, not at all above
-``gate[1]``. A clip without repetitions finds no close match and keeps the regressor's answer.
+towards them as far as the best match is close: ``weight`` (all) of the way below ``gate[0]``, not
+at all above ``gate[1]``. A clip without repetitions finds no close match and keeps the regressor's answer.
 Legs hidden for the middle 40 %, the whole pipeline (docs/rounds.md, 2026-12-25): hidden joints of
 nine 4 s segments of the held-out CMU clips 101.4 -> 96.5 mm, of twenty-one 2 s ones 89.4 -> 88.9, of
 the benchmark's 4 s cases held-out 99.8 -> 99.4 and trained-on 75.1 -> 64.9; where nothing repeats
@@ -36,6 +36,10 @@ class LegRetrievalConfig:
     neighbours: int = 4                       # visible frames whose legs are averaged
     temperature_m: float = 0.05               # softmax temperature of the feature distance, metres
     gate_m: tuple[float, float] = (0.01, 0.02)   # best-match distance: full weight below, none above
+    weight: float = 1.0                       # the most the unseen joints move towards the match (0.7:
+                                              # the benchmark's held-out cases over three draws 93.8
+                                              # against 93.9, trained-on 66.3 against 64.5, 4 s segments
+                                              # 96.7 against 96.5; walk_legs_hidden 58.7 against 60.3)
     min_separation_s: float = 1.0             # a match at least this far in time (a repetition, not the
                                               # span's own neighbourhood, whose upper body is alike
                                               # while the legs move on; at the lifter, the benchmark's
@@ -88,7 +92,7 @@ def retrieve_legs(joints: Tensor, seen: Tensor, fps: float, cfg: LegRetrievalCon
         w = torch.softmax(-dk.nan_to_num(posinf=1e9) / cfg.temperature_m, -1)    # (H, k)
         found = (w[..., None, None] * jh[cand[ik]][:, :, legs]).sum(1)            # (H, 6, 3)
         lo, hi = cfg.gate_m
-        gate = ((hi - dk[:, 0]) / (hi - lo)).clamp(0, 1) * ok                      # (H,)
+        gate = cfg.weight * ((hi - dk[:, 0]) / (hi - lo)).clamp(0, 1) * ok         # (H,)
         a = (gate[:, None] * (1 - seen[h][:, legs].clamp(0, 1)))[..., None]        # (H, 6, 1)
         moved = jh[h][:, legs] + a * (found - jh[h][:, legs])                      # (H, 6, 3) heading frame
         out[h[:, None], torch.tensor(legs)[None]] = moved @ R[h]

@@ -42,9 +42,13 @@ def test_hidden_legs_come_back_from_a_repetition_whatever_the_heading():
     truth = _walker(T, period=40, turn=0.01)                    # a 1.33 s stride, turning 17 deg/s
     guess = truth.clone()
     guess[a:b, LEGS] += torch.tensor([0.0, 0.0, 0.25], dtype=torch.float64)   # the regressor 25 cm off
-    out = retrieve_legs(guess, _hidden_legs(T, a, b), FPS)
+    full = LegRetrievalConfig(weight=1.0)
+    out = retrieve_legs(guess, _hidden_legs(T, a, b), FPS, full)
     assert _leg_error(guess, truth, a, b) > 0.24
     assert _leg_error(out, truth, a, b) < 0.01
+    partway = retrieve_legs(guess, _hidden_legs(T, a, b), FPS, LegRetrievalConfig(weight=0.7))
+    assert torch.allclose(partway[a:b, LEGS], guess[a:b, LEGS] + 0.7 * (out - guess)[a:b, LEGS], atol=1e-9)
+    assert torch.equal(retrieve_legs(guess, _hidden_legs(T, a, b), FPS), out)     # the default: all the way
     keep = torch.ones(T, 22, dtype=torch.bool)
     keep[a:b, LEGS] = False
     assert torch.equal(out[keep], guess[keep])                  # seen joints and the upper body untouched
@@ -66,11 +70,11 @@ def test_a_joint_partly_seen_moves_by_what_is_unseen_and_chunks_agree():
     guess[a:b, LEGS] += 0.2
     seen = _hidden_legs(T, a, b)
     seen[a:b, LEGS[0]] = 0.4                                   # below the candidates' 0.5: still a query
-    out = retrieve_legs(guess, seen, FPS)
+    out = retrieve_legs(guess, seen, FPS, LegRetrievalConfig(weight=1.0))
     moved = (out[a:b, LEGS[0]] - guess[a:b, LEGS[0]]).norm(dim=-1)
     full = (truth[a:b, LEGS[0]] - guess[a:b, LEGS[0]]).norm(dim=-1)
     assert torch.allclose(moved, 0.6 * full, atol=5e-3)
-    assert torch.allclose(retrieve_legs(guess, seen, FPS, chunk=7), out, atol=1e-12)
+    assert torch.allclose(retrieve_legs(guess, seen, FPS, LegRetrievalConfig(weight=1.0), chunk=7), out, atol=1e-12)
     seen[85] = 0.0                                             # an empty frame: no upper body to match
     assert torch.equal(retrieve_legs(guess, seen, FPS)[85], guess[85])
 
