@@ -58,7 +58,7 @@ def upper_body_features(joints_h: Tensor, lag: int) -> Tensor:
     """Heading-frame joints (T, 22, 3) -> (T, F) upper-body positions and their velocities over +-lag."""
     T = joints_h.shape[0]
     up = joints_h[:, list(UPPER_JOINTS)]                                           # (T, U, 3)
-    t = torch.arange(T)
+    t = torch.arange(T, device=joints_h.device)
     vel = up[(t + lag).clamp(max=T - 1)] - up[(t - lag).clamp(min=0)]
     return torch.cat([up.reshape(T, -1), vel.reshape(T, -1)], -1)
 
@@ -95,5 +95,5 @@ def retrieve_legs(joints: Tensor, seen: Tensor, fps: float, cfg: LegRetrievalCon
         gate = cfg.weight * ((hi - dk[:, 0]) / (hi - lo)).clamp(0, 1) * ok         # (H,)
         a = (gate[:, None] * (1 - seen[h][:, legs].clamp(0, 1)))[..., None]        # (H, 6, 1)
         moved = jh[h][:, legs] + a * (found - jh[h][:, legs])                      # (H, 6, 3) heading frame
-        out[h[:, None], torch.tensor(legs)[None]] = moved @ R[h]
+        out[h[:, None], torch.tensor(legs, device=joints.device)[None]] = moved @ R[h]
     return out
