@@ -10,9 +10,9 @@ towards them as far as the best match is close: ``weight`` (all) of the way belo
 at all above ``gate[1]``. A clip without repetitions finds no close match and keeps the regressor's answer.
 Legs hidden for the middle 40 %, the whole pipeline (docs/rounds.md, 2026-12-25): hidden joints of
 nine 4 s segments of the held-out CMU clips 101.4 -> 96.5 mm, of twenty-one 2 s ones 89.4 -> 88.9, of
-the benchmark's 4 s cases held-out 99.8 -> 99.4 and trained-on 75.1 -> 64.9; where nothing repeats
-(the middle of 09_12, a looser gate of 0.03 m: 102.7 -> 120.6 at the lifter) a match of the upper
-body alone can mislead, hence the gate's tight upper end.
+the benchmark's 4 s cases held-out 99.8 -> 99.4 and trained-on 75.1 -> 64.9. Where nothing repeats
+a match of the upper body alone can mislead: the benchmark's 09_12 case at the lifter 102.7 -> 109.9
+(with a 0.03 m gate 110.8, and matches 0.27 s away allowed too 120.6).
 """
 from __future__ import annotations
 
@@ -43,7 +43,8 @@ class LegRetrievalConfig:
     min_separation_s: float = 1.0             # a match at least this far in time (a repetition, not the
                                               # span's own neighbourhood, whose upper body is alike
                                               # while the legs move on; at the lifter, the benchmark's
-                                              # 09_12 case: 0.27 s 120.6 mm, 1 s 109.7, none 102.7)
+                                              # 09_12 case with a 0.03 m gate: 0.27 s 120.6 mm, 1 s
+                                              # 110.8, no retrieval 102.7)
     velocity_lag_s: float = 0.1               # the features' velocities: differences over +- this
 
 
