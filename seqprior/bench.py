@@ -172,7 +172,7 @@ def make_case(clip: Clip, scenario: str, seed: int) -> Case:
     else:
         kp = obs.add_pixel_noise(kp, 2.0, g)
     if scenario == "legs_hidden":
-        legs = obs.keypoint_group(fmt, ("left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot"))
+        legs = obs.keypoint_group(fmt, "legs")
         kp = obs.hide_span(kp, legs, int(0.3 * T), int(0.7 * T) - int(0.3 * T))
     elif scenario == "missing_frames":
         kp = obs.drop_joints(obs.drop_frames(kp, 0.1, g, burst=5.0), 0.1, g)

@@ -21,11 +21,12 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .observations import JOINT_GROUPS
 from .rotations import yaw_matrix
 from .skeleton import JOINT_NAMES
 
 _N = JOINT_NAMES.index
-LEG_JOINTS = tuple(_N(n) for n in ("left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot"))
+LEG_JOINTS = tuple(_N(n) for n in JOINT_GROUPS["legs"])
 UPPER_JOINTS = tuple(_N(n) for n in ("left_hip", "right_hip", "spine1", "spine2", "spine3", "neck", "head",
                                      "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
                                      "left_wrist", "right_wrist"))
@@ -71,7 +72,6 @@ def retrieve_legs(joints: Tensor, seen: Tensor, fps: float, cfg: LegRetrievalCon
     joint moves by (1 - seen) of the gated weight). Only frames with most of the upper body seen take
     part; of those, the ones whose legs are all seen are the candidates; nothing changes without
     ``neighbours`` of them. Memory O(chunk x T)."""
-    T, J, _ = joints.shape
     legs = list(LEG_JOINTS)
     legs_seen = (seen[:, legs] > 0.5).all(-1)                                      # (T,)
     upper_seen = seen[:, list(UPPER_JOINTS)].mean(-1) > 0.5      # the match needs the upper body seen
@@ -95,6 +95,7 @@ def retrieve_legs(joints: Tensor, seen: Tensor, fps: float, cfg: LegRetrievalCon
         lo, hi = cfg.gate_m
         gate = cfg.weight * ((hi - dk[:, 0]) / (hi - lo)).clamp(0, 1) * ok         # (H,)
         a = (gate[:, None] * (1 - seen[h][:, legs].clamp(0, 1)))[..., None]        # (H, 6, 1)
-        moved = jh[h][:, legs] + a * (found - jh[h][:, legs])                      # (H, 6, 3) heading frame
+        own = jh[h][:, legs]                                                       # (H, 6, 3) heading frame
+        moved = own + a * (found - own)
         out[h[:, None], torch.tensor(legs, device=joints.device)[None]] = moved @ R[h]
     return out
