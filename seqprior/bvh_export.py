@@ -18,7 +18,7 @@ import torch
 
 from .files import atomic_write
 from .motion import Motion
-from .rotations import matrix_to_euler
+from .rotations import continuous_euler, matrix_to_euler
 from .skeleton import JOINT_NAMES, PARENTS, SKELETON, scaled_offsets
 
 CM_PER_M = 100.0
@@ -70,7 +70,8 @@ def bvh_text(motion: Motion, b: int = 0) -> str:
     head = SKELETON.index("head")
     head_top = SKELETON.head_top * float(m.scales[b, 0] * m.scales[b, SKELETON.joint_group[head]]) * CM_PER_M
     order = hierarchy_order()
-    angles = torch.rad2deg(matrix_to_euler(m.rot[b].double().cpu(), ORDER))[:, order]  # (T, J, 3)
+    # continuous in time: no channel jumps by a turn (importers' curves would spin the joint)
+    angles = torch.rad2deg(continuous_euler(matrix_to_euler(m.rot[b].double().cpu(), ORDER)))[:, order]  # (T, J, 3)
     rows = np.concatenate([m.root_pos[b].double().cpu().numpy() * CM_PER_M, angles.reshape(T, -1).numpy()], 1)
     lines = ["HIERARCHY", *_hierarchy(0, offsets, head_top), "MOTION", f"Frames: {T}",
              f"Frame Time: {1.0 / m.fps:.10f}"]

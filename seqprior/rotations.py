@@ -8,6 +8,8 @@ USD composes ROW vectors, so its matrices are the transposes of ours (see ``usd_
 """
 from __future__ import annotations
 
+import math
+
 import kornia.geometry.conversions as kc
 import torch
 from torch import Tensor
@@ -88,6 +90,42 @@ def matrix_to_euler(R: Tensor, order: str) -> Tensor:
     a = torch.atan2(-sign * R[..., j, k], R[..., k, k])
     c = torch.atan2(-sign * R[..., i, j], R[..., i, i])
     return torch.stack([a, b, c], -1)
+
+
+def continuous_quaternions(q: Tensor) -> Tensor:
+    """Quaternions along time made sign-continuous: each sample (or its negative, the same rotation)
+    taken on the side of the one before, so that interpolating between consecutive samples (a viewer
+    between time codes, an animation package's curves) turns the short way. A joint held near a half
+    turn (USD's hip frames) flips sign from frame to frame when every sample is taken with w >= 0.
+    (T, ..., 4) -> (T, ..., 4); the first sample keeps its sign."""
+    _check_last(q, 4, name="continuous_quaternions")
+    if q.shape[0] < 2:
+        return q
+    step = torch.where((q[1:] * q[:-1]).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q.dtype)   # (T-1, ..., 1)
+    return q * torch.cat([torch.ones_like(step[:1]), step]).cumprod(0)
+
+
+def _nearest_turn(x: Tensor, ref: Tensor) -> Tensor:
+    """x shifted by whole turns to lie within pi of ref (elementwise)."""
+    return x + 2 * math.pi * torch.round((ref - x) / (2 * math.pi))
+
+
+def continuous_euler(angles: Tensor) -> Tensor:
+    """Euler angles along time (``matrix_to_euler``'s, any of its orders) made continuous, the Euler
+    filter of animation packages: of each frame's two triples for the same rotation, (a, b, c) and
+    (a + pi, pi - b, c + pi), each angle shifted by whole turns to the nearest of the frame before's,
+    the one nearer to that frame's is kept. So no channel jumps by a turn, or by a half turn where the
+    middle angle passes +-pi/2 (curves through such a jump spin the joint between frames, and any
+    filter on them breaks the pose). (T, ..., 3) radians -> (T, ..., 3); the first frame stays."""
+    _check_last(angles, 3, name="continuous_euler")
+    out = [angles[0]]
+    for x in angles[1:]:
+        prev = out[-1]
+        alt = torch.stack([x[..., 0] + math.pi, math.pi - x[..., 1], x[..., 2] + math.pi], -1)
+        x, alt = _nearest_turn(x, prev), _nearest_turn(alt, prev)
+        nearer = (alt - prev).square().sum(-1, keepdim=True) < (x - prev).square().sum(-1, keepdim=True)
+        out.append(torch.where(nearer, alt, x))
+    return torch.stack(out)
 
 
 def axis_rotation(axis: str, angle: Tensor) -> Tensor:

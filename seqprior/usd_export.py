@@ -24,7 +24,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 from .camera import Camera
 from .files import atomic_write
 from .motion import Motion
-from .rotations import matrix_to_quaternion
+from .rotations import continuous_quaternions, matrix_to_quaternion
 from .skeleton import PARENTS, SKELETON, rest_joints, scaled_offsets
 
 USD_EXTENSIONS = (".usda", ".usdc", ".usd")
@@ -175,8 +175,10 @@ def _define_animation(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, root:
                       local: np.ndarray, local_offsets: np.ndarray) -> None:
     """root (T, 3), local (T, J, 3, 3) rotations between the joint frames (``local_in_frames``),
     local_offsets (J, 3) in the parents' frames (``offsets_in_frames``). Samples at every time code,
-    scales included (some viewers drop an animation with unauthored scales)."""
-    quat = matrix_to_quaternion(torch.from_numpy(local)).numpy()               # (T, J, 4) wxyz
+    scales included (some viewers drop an animation with unauthored scales), each joint's rotations
+    sign-continuous in time (``continuous_quaternions``: the hips' frames sit near a half turn).
+    """
+    quat = continuous_quaternions(matrix_to_quaternion(torch.from_numpy(local))).numpy()   # (T, J, 4) wxyz
     T, J, _ = quat.shape
     anim = UsdSkel.Animation.Define(stage, path)
     anim.CreateJointsAttr(joint_paths())

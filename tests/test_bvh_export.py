@@ -34,6 +34,29 @@ def test_bvh_round_trip_through_our_reader(tmp_path, b):
     np.testing.assert_allclose(pos[:, order].numpy(), want, atol=1e-6)        # 5 decimals of a cm
 
 
+def test_bvh_channels_continuous_through_turns(tmp_path):
+    """A body turning twice, its joints swinging out past a quarter turn: no channel jumps between
+    frames (curves through a jump of a turn spin the joint), and the file still reads back to our FK."""
+    import math
+    n = 80
+    t = torch.linspace(0, 1, n, dtype=torch.float64)
+    aa = torch.zeros(n, 22, 3, dtype=torch.float64)
+    aa[:, 0, 1] = 4 * math.pi * t                                                  # two turns about up
+    aa[:, 1:, 0] = 2.2 * torch.sin(2 * math.pi * t)[:, None]                       # swings past 90 degrees
+    aa[:, 1:, 2] = 0.4
+    motion = Motion(torch.tensor([0.0, 0.9, 4.0], dtype=torch.float64).expand(1, n, 3).clone(),
+                    axis_angle_to_matrix(aa)[None], torch.zeros(1, n, 4), torch.ones(1, 4, dtype=torch.float64), 30.0)
+    path = tmp_path / "turn.bvh"
+    path.write_text(bvh_text(motion, 0))
+    rows = np.array([[float(v) for v in line.split()] for line in path.read_text().split("Frame Time")[1].splitlines()[1:]])
+    assert rows.shape == (n, 3 + 22 * 3)
+    assert np.abs(np.diff(rows[:, 3:], axis=0)).max() < 30.0                      # degrees per frame
+    clip = read_bvh(path, skip_first_frame=False)
+    pos, _ = bvh_forward_kinematics(clip, unit_scale=0.01)
+    order = [clip.names.index(n) for n in JOINT_NAMES]
+    np.testing.assert_allclose(pos[:, order].numpy(), motion.fk()[0][0].numpy(), atol=1e-6)
+
+
 def test_hierarchy_order_lists_parents_first_depth_first():
     order = hierarchy_order()
     assert sorted(order) == list(range(22)) and order[0] == 0

@@ -4,9 +4,9 @@ import math
 import pytest
 import torch
 
-from seqprior.rotations import (axis_angle_to_matrix, euler_to_matrix, geodesic_angle, matrix_to_axis_angle,
-                                matrix_to_euler, matrix_to_quaternion, matrix_to_rot6d, quaternion_to_matrix, rot6d_to_matrix,
-                                rotation_between)
+from seqprior.rotations import (axis_angle_to_matrix, continuous_euler, continuous_quaternions, euler_to_matrix,
+                                geodesic_angle, matrix_to_axis_angle, matrix_to_euler, matrix_to_quaternion,
+                                matrix_to_rot6d, quaternion_to_matrix, rot6d_to_matrix, rotation_between)
 
 G = torch.Generator().manual_seed(0)
 
@@ -94,3 +94,35 @@ def test_shape_checks():
         rot6d_to_matrix(torch.zeros(3, 5))
     with pytest.raises(ValueError):
         matrix_to_rot6d(torch.zeros(3, 3, 2))
+
+
+def test_continuous_quaternions_turn_the_short_way():
+    T = 200
+    t = torch.linspace(0, 8 * math.pi, T, dtype=torch.float64)
+    axis = torch.nn.functional.normalize(torch.tensor([0.3, 1.0, -0.2], dtype=torch.float64), dim=0)
+    spin = axis_angle_to_matrix(t[:, None] * axis)                                 # four turns
+    wobble = axis_angle_to_matrix((math.pi + 0.2 * torch.sin(t))[:, None] * axis)  # about a half turn
+    R = torch.stack([spin, wobble], 1)                                             # (T, 2, 3, 3)
+    q = matrix_to_quaternion(R)
+    assert ((q[1:] * q[:-1]).sum(-1) < 0).any(0).all()          # with w >= 0 both flip between frames
+    c = continuous_quaternions(q)
+    assert ((c[1:] * c[:-1]).sum(-1) > 0).all()
+    assert torch.allclose(quaternion_to_matrix(c), R, atol=1e-9)
+    assert torch.equal(c[0], q[0]) and torch.equal(continuous_quaternions(q[:1]), q[:1])
+
+
+@pytest.mark.parametrize("order", ["ZYX", "XYZ", "YZX"])
+def test_continuous_euler_no_jumps_same_rotations(order):
+    T = 300
+    t = torch.linspace(0, 1, T, dtype=torch.float64)
+    # two turns about the first axis, the middle angle out past pi/2 and back, a wobble on the last
+    a = torch.stack([4 * math.pi * t, 2.4 * torch.sin(math.pi * t), 0.5 * torch.sin(6 * math.pi * t)], -1)
+    R = euler_to_matrix(a, order)
+    raw = matrix_to_euler(R, order)
+    assert (raw[1:] - raw[:-1]).abs().max() > 3                 # wrapped and switched branch
+    c = continuous_euler(raw[:, None])[:, 0]                    # (T, 1, 3): batch dimensions pass through
+    assert (c[1:] - c[:-1]).abs().max() < 0.2
+    assert torch.allclose(euler_to_matrix(c, order), R, atol=1e-9)
+    assert torch.allclose(c, a, atol=1e-6)                      # the path it came from
+    with pytest.raises(ValueError):
+        continuous_euler(raw[..., :2])

@@ -208,3 +208,23 @@ def test_person_invisible_where_not_present(motion):
         want = UsdGeom.Tokens.inherited if present[1, t] else UsdGeom.Tokens.invisible
         assert roots[1].ComputeVisibility(t) == want and body.ComputeVisibility(t) == want
     np.testing.assert_allclose(ue.read_usd_joints(stage), motion.fk()[0].numpy(), atol=1e-4)
+
+
+
+def test_rotation_samples_sign_continuous():
+    """A body turning twice on the spot, its joints swinging: consecutive rotation samples lie on the
+    same side (the hips' USD frames sit near a half turn, where samples taken with w >= 0 flip), so a
+    tool interpolating the samples' components between time codes turns the short way; UsdSkel's
+    joints still match our forward kinematics."""
+    n = 60
+    t = torch.linspace(0, 1, n, dtype=torch.float64)
+    swing = 0.6 * torch.sin(8 * math.pi * t)[:, None, None] * torch.tensor([1.0, 0.2, 0.1], dtype=torch.float64)
+    rot = axis_angle_to_matrix(swing.expand(n, 22, 3).clone())
+    rot[:, 0] = axis_rotation("Y", 4 * math.pi * t)                                  # two turns
+    motion = Motion(torch.tensor([0.0, -1.0, 4.0], dtype=torch.float64).expand(1, n, 3).clone(), rot[None],
+                    torch.zeros(1, n, 4), torch.ones(1, 4, dtype=torch.float64), fps=30.0)
+    stage = ue.build_stage(motion)
+    attr = UsdSkel.Animation(stage.GetPrimAtPath("/World/Person_0/Animation")).GetRotationsAttr()
+    q = np.array([[[x.GetReal(), *x.GetImaginary()] for x in attr.Get(k)] for k in range(n)])  # (n, 22, 4)
+    assert ((q[1:] * q[:-1]).sum(-1) > 0).all()
+    np.testing.assert_allclose(ue.read_usd_joints(stage), motion.fk()[0].numpy(), atol=1e-4)
