@@ -118,6 +118,8 @@ def continuous_euler(angles: Tensor) -> Tensor:
     middle angle passes +-pi/2 (curves through such a jump spin the joint between frames, and any
     filter on them breaks the pose). (T, ..., 3) radians -> (T, ..., 3); the first frame stays."""
     _check_last(angles, 3, name="continuous_euler")
+    if angles.shape[0] < 2:
+        return angles
     out = [angles[0]]
     for x in angles[1:]:
         prev = out[-1]

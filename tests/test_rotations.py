@@ -124,5 +124,6 @@ def test_continuous_euler_no_jumps_same_rotations(order):
     assert (c[1:] - c[:-1]).abs().max() < 0.2
     assert torch.allclose(euler_to_matrix(c, order), R, atol=1e-9)
     assert torch.allclose(c, a, atol=1e-6)                      # the path it came from
+    assert torch.equal(continuous_euler(raw[:1]), raw[:1]) and continuous_euler(raw[:0]).shape == (0, 3)
     with pytest.raises(ValueError):
         continuous_euler(raw[..., :2])
