@@ -105,9 +105,9 @@ def continuous_quaternions(q: Tensor) -> Tensor:
     return q * torch.cat([torch.ones_like(step[:1]), step]).cumprod(0)
 
 
-def _nearest_turn(x: Tensor, ref: Tensor) -> Tensor:
-    """x shifted by whole turns to lie within pi of ref (elementwise)."""
-    return x + 2 * math.pi * torch.round((ref - x) / (2 * math.pi))
+def wrap_angle(a: Tensor) -> Tensor:
+    """Angles (radians) wrapped into [-pi, pi), elementwise."""
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
 def continuous_euler(angles: Tensor) -> Tensor:
@@ -124,7 +124,7 @@ def continuous_euler(angles: Tensor) -> Tensor:
     for x in angles[1:]:
         prev = out[-1]
         alt = torch.stack([x[..., 0] + math.pi, math.pi - x[..., 1], x[..., 2] + math.pi], -1)
-        x, alt = _nearest_turn(x, prev), _nearest_turn(alt, prev)
+        x, alt = prev + wrap_angle(x - prev), prev + wrap_angle(alt - prev)   # whole turns to prev
         nearer = (alt - prev).square().sum(-1, keepdim=True) < (x - prev).square().sum(-1, keepdim=True)
         out.append(torch.where(nearer, alt, x))
     return torch.stack(out)

@@ -12,13 +12,12 @@ toe (turning about the ankle joint); the foot orientation is Ry(yaw) Rx(pitch).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from ..rotations import axis_rotation
+from ..rotations import axis_rotation, wrap_angle
 from ..skeleton import SKELETON
 from .actions import mj
 
@@ -66,10 +65,6 @@ def ankle_from_footprint(fp: Tensor, yaw: Tensor, pitch: Tensor, foot: Tensor) -
     foot (..., 3) ankle->foot-joint offset -> (..., 3). Heel up pivots about the toe, toe up about the ankle."""
     about_toe = fp + rotate_y(yaw, foot - rotate_x(pitch, foot))
     return torch.where((pitch > 0)[..., None], about_toe, fp)
-
-
-def _wrap(a: Tensor) -> Tensor:
-    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
 
 
 def remaining_frames(mask: Tensor) -> Tensor:
@@ -165,7 +160,7 @@ def plan_feet(c: dict[str, Tensor], nom: Tensor, nom_yaw: Tensor, lead: Tensor, 
         gait_lift = (stance & gait_ready[:, t] & (since >= min_stance[:, t]) & (stance.flip(1) | ~two_support[:, t])
                      | over & (stance.flip(1) | (d[:, t] < 0.55)) & (g[:, t] > 0.5))
         forced_lift = stance & forced[:, t]
-        dev = (fp - nom[:, t])[..., [0, 2]].norm(dim=-1) + 0.1 * _wrap(fyaw - nom_yaw[:, t]).abs()
+        dev = (fp - nom[:, t])[..., [0, 2]].norm(dim=-1) + 0.1 * wrap_angle(fyaw - nom_yaw[:, t]).abs()
         # re-balancing steps when standing; any planted foot left too far behind by the body steps too
         both_down = stance.all(-1, keepdim=True) & (since.min(-1, keepdim=True).values >= 0.15)
         dev = (dev * standing[:, t] + over * 10.0) * both_down
@@ -208,7 +203,7 @@ def _swing_pose(t: int, t0, t1, p0, yaw0, pitch0, tgt, clear, lift, foot, hip, r
     ankle = world + (carried - world) * (mid[..., None] * torch.tensor([1.0, 0.0, 1.0])) + lift
     lift_off = 89.9 * s ** 2 * (1 - s) ** 6                            # 0 -> 1 (at s = 1/4) -> 0, flat ends
     y = ankle[..., 1] + clear * lift_off
-    yaw = yaw0 + _wrap(tgt_yaw - yaw0) * m[..., 0]
+    yaw = yaw0 + wrap_angle(tgt_yaw - yaw0) * m[..., 0]
     pitch = pitch0 + (tgt_pitch - pitch0) * m[..., 0]
     toe_y = y + rotate_x(pitch, foot)[..., 1]
     y = y + (SKELETON.sole_height - toe_y).clamp(min=0)              # the toe never dips into the ground
