@@ -2,7 +2,8 @@
 
 keypoints -> canonical gravity-view rays with visibility -> (with a lifter in the checkpoint) the
 lifter's root-relative joints of every frame, lightly smoothed in time, inside long unseen runs corrected
-by its own error at their borders (``unseen_spans``) -> overlapping windows of every
+by its own error at their borders (``unseen_spans``), unseen legs moved towards those of visible frames
+whose upper body matches (``leg_retrieval``) -> overlapping windows of every
 track, all in one batch -> few-step DDIM from the noise-free start (the prior's deterministic answer;
 optional reprojection guidance on the x0 estimate; with starting noise, several hypotheses per window,
 the one closest to the lifter's joints where they are seen, else to the 2D, kept) -> blend overlaps ->

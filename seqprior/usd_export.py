@@ -176,8 +176,7 @@ def _define_animation(stage: Usd.Stage, skel: UsdSkel.Skeleton, path: str, root:
     """root (T, 3), local (T, J, 3, 3) rotations between the joint frames (``local_in_frames``),
     local_offsets (J, 3) in the parents' frames (``offsets_in_frames``). Samples at every time code,
     scales included (some viewers drop an animation with unauthored scales), each joint's rotations
-    sign-continuous in time (``continuous_quaternions``: the hips' frames sit near a half turn).
-    """
+    sign-continuous in time (``continuous_quaternions``: the hips' frames sit near a half turn)."""
     quat = continuous_quaternions(matrix_to_quaternion(torch.from_numpy(local))).numpy()   # (T, J, 4) wxyz
     T, J, _ = quat.shape
     anim = UsdSkel.Animation.Define(stage, path)

@@ -1,5 +1,7 @@
 """BVH export read back by our own BVH reader (an independent parse and FK): the joints come back where
 our forward kinematics puts them, for random poses, proportions and any frame rate."""
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -37,7 +39,6 @@ def test_bvh_round_trip_through_our_reader(tmp_path, b):
 def test_bvh_channels_continuous_through_turns(tmp_path):
     """A body turning twice, its joints swinging out past a quarter turn: no channel jumps between
     frames (curves through a jump of a turn spin the joint), and the file still reads back to our FK."""
-    import math
     n = 80
     t = torch.linspace(0, 1, n, dtype=torch.float64)
     aa = torch.zeros(n, 22, 3, dtype=torch.float64)

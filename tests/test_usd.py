@@ -210,7 +210,6 @@ def test_person_invisible_where_not_present(motion):
     np.testing.assert_allclose(ue.read_usd_joints(stage), motion.fk()[0].numpy(), atol=1e-4)
 
 
-
 def test_rotation_samples_sign_continuous():
     """A body turning twice on the spot, its joints swinging: consecutive rotation samples lie on the
     same side (the hips' USD frames sit near a half turn, where samples taken with w >= 0 flip), so a
