@@ -49,10 +49,10 @@ def test_bvh_channels_continuous_through_turns(tmp_path):
                     axis_angle_to_matrix(aa)[None], torch.zeros(1, n, 4), torch.ones(1, 4, dtype=torch.float64), 30.0)
     path = tmp_path / "turn.bvh"
     path.write_text(bvh_text(motion, 0))
-    rows = np.array([[float(v) for v in line.split()] for line in path.read_text().split("Frame Time")[1].splitlines()[1:]])
+    clip = read_bvh(path, skip_first_frame=False)
+    rows = clip.motion                                                             # (n, C) the file's channels
     assert rows.shape == (n, 3 + 22 * 3)
     assert np.abs(np.diff(rows[:, 3:], axis=0)).max() < 30.0                      # degrees per frame
-    clip = read_bvh(path, skip_first_frame=False)
     pos, _ = bvh_forward_kinematics(clip, unit_scale=0.01)
     order = [clip.names.index(n) for n in JOINT_NAMES]
     np.testing.assert_allclose(pos[:, order].numpy(), motion.fk()[0][0].numpy(), atol=1e-6)
