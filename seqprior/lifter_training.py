@@ -6,7 +6,6 @@ section optional, overriding ``LifterRun``'s defaults field by field (the data s
 """
 from __future__ import annotations
 
-import copy
 import json
 import math
 import time
@@ -14,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
+from torch.optim.swa_utils import AveragedModel
 
 from .checkpoint import load_checkpoint, save_checkpoint
 from .lifter import Lifter, LifterConfig, lifter_loss, load_lifter
@@ -127,7 +127,7 @@ class LifterTrainer:
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
         self.data = TrainingData(run.data, seed=tc.seed + 1)
         self.step, self.history = 0, {"step": [], "loss": [], "val": []}
-        self.averaged, self.averaged_count = None, 0      # the running mean of the weights (average_from)
+        self.averaged: AveragedModel | None = None        # the running mean of the weights (average_from)
         if resume and (self.out / "last.pt").exists():
             self._load(self.out / "last.pt")
         elif init is not None:
@@ -154,10 +154,11 @@ class LifterTrainer:
         if _without_steps(ck["config"]) != _without_steps(self.r.to_dict()):
             raise ValueError(f"{path}: --resume with a different lifter config (only steps may change)")
         self.model.load_state_dict(ck.get("train_weights", ck["lifter"]["weights"]))
-        self.averaged_count = int(ck.get("averaged_count", 0))
-        if self.averaged_count:
-            self.averaged = copy.deepcopy(self.model)
-            self.averaged.load_state_dict(ck["lifter"]["weights"])
+        count = int(ck.get("averaged_count", 0))
+        if count:
+            self.averaged = AveragedModel(self.model)
+            self.averaged.module.load_state_dict(ck["lifter"]["weights"])
+            self.averaged.n_averaged.fill_(count)
         self.opt.load_state_dict(ck["optimizer"])
         self.step, self.history = int(ck["step"]), ck["history"]
         self.data.set_state(ck["rng"]["data"])
@@ -167,16 +168,18 @@ class LifterTrainer:
     @property
     def lifter(self) -> Lifter:
         """The run's answer: the averaged weights once averaging has begun, else the last step's."""
-        return self.averaged if self.averaged is not None else self.model
+        return self.averaged.module if self.averaged is not None else self.model
 
-    @torch.no_grad()
+    @property
+    def averaged_count(self) -> int:
+        """How many steps' weights the running mean holds (0 before ``average_from``)."""
+        return int(self.averaged.n_averaged) if self.averaged is not None else 0
+
     def _average_in(self) -> None:
         """Fold the current weights into the running mean (every step from ``average_from`` on)."""
         if self.averaged is None:
-            self.averaged = copy.deepcopy(self.model)
-        self.averaged_count += 1
-        for a, p in zip(self.averaged.parameters(), self.model.parameters()):
-            a.add_((p - a) / self.averaged_count)
+            self.averaged = AveragedModel(self.model)
+        self.averaged.update_parameters(self.model)
 
     def save(self) -> None:
         save_checkpoint(self.out / "last.pt", {
