@@ -61,8 +61,9 @@ def main(argv=None) -> int:
         if args.steps is not None and not 1 <= args.steps <= 1000:
             raise InputError(f"--steps must be between 1 and 1000, got {args.steps}")
         pitch = None if args.pitch is None else parse_pitch(args.pitch)
-        if args.fps is not None and not (args.fps > 0 and math.isfinite(args.fps)):
-            raise InputError(f"--fps must be a positive number, got {args.fps}")
+        for flag, value in (("--fps", args.fps), ("--focal", args.focal)):
+            if value is not None and not (value > 0 and math.isfinite(value)):
+                raise InputError(f"{flag} must be a positive number, got {value}")
         kp = read_keypoints(args.input, fps=args.fps, image_size=check_image_size(args.image_size))
         camera, camera_note = resolve_camera(args.input, kp, args.image_size, args.focal, pitch)
         device = str(resolve_device(args.device))

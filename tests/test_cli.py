@@ -62,7 +62,7 @@ def test_fit_method_and_preview(openpose_dir, tmp_path):
 
 @pytest.mark.parametrize("problem", ["missing", "empty", "truncated", "bad_suffix", "no_size", "bad_steps",
                                      "bad_preview", "bad_pitch", "bad_size", "out_is_folder", "mp4_no_writer",
-                                     "fps_inf", "seed_too_big", "out_unwritable", "preview_fails"])
+                                     "fps_inf", "focal_nan", "seed_too_big", "out_unwritable", "preview_fails"])
 def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, capsys, tiny_checkpoint, monkeypatch):
     inp, out = openpose_dir, tmp_path / "out.usda"
     extra = []
@@ -84,6 +84,8 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
         extra = ["--pitch", "down"]
     elif problem == "fps_inf":
         extra = ["--fps", "inf"]
+    elif problem == "focal_nan":
+        extra = ["--focal", "nan"]
     elif problem == "out_unwritable":               # found before any work
         import seqprior.files
 
@@ -117,8 +119,8 @@ def test_bad_input_exit_2_one_line_no_output(problem, openpose_dir, tmp_path, ca
     assert code == 2 and len(err.splitlines()) == 1 and err.startswith("seqprior-infer: error:")
     if problem == "bad_size":
         assert "--image-size must be positive" in err, err
-    if problem in ("fps_inf", "seed_too_big"):
-        assert ("--fps" if problem == "fps_inf" else "seed must be between") in err, err
+    if problem in ("fps_inf", "focal_nan", "seed_too_big"):
+        assert {"fps_inf": "--fps", "focal_nan": "--focal", "seed_too_big": "seed must be between"}[problem] in err, err
     if problem in ("out_unwritable", "preview_fails"):
         assert ("cannot write" if problem == "out_unwritable" else "No space left") in err, err
     if problem == "out_is_folder":
