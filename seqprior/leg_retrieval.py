@@ -82,6 +82,8 @@ def retrieve_legs(joints: Tensor, seen: Tensor, fps: float, cfg: LegRetrievalCon
     R = heading_frame(joints)                                                      # (T, 3, 3)
     jh = joints @ R.mT                                                             # (T, 22, 3)
     feats = upper_body_features(jh, max(1, round(cfg.velocity_lag_s * fps)))
+    legs_h = jh[:, legs]                                                           # (T, 6, 3) heading frame
+    leg_ids = torch.tensor(legs, device=joints.device)
     scale = feats.shape[1] ** -0.5                                                 # RMS over the features
     apart = round(cfg.min_separation_s * fps)
     out = joints.clone()                                   # only the moved joints leave the heading frame
@@ -91,11 +93,11 @@ def retrieve_legs(joints: Tensor, seen: Tensor, fps: float, cfg: LegRetrievalCon
         dk, ik = d.topk(cfg.neighbours, largest=False)                             # (H, k)
         ok = torch.isfinite(dk[:, 0])
         w = torch.softmax(-dk.nan_to_num(posinf=1e9) / cfg.temperature_m, -1)    # (H, k)
-        found = (w[..., None, None] * jh[cand[ik]][:, :, legs]).sum(1)            # (H, 6, 3)
+        found = (w[..., None, None] * legs_h[cand[ik]]).sum(1)                     # (H, 6, 3)
         lo, hi = cfg.gate_m
         gate = cfg.weight * ((hi - dk[:, 0]) / (hi - lo)).clamp(0, 1) * ok         # (H,)
         a = (gate[:, None] * (1 - seen[h][:, legs].clamp(0, 1)))[..., None]        # (H, 6, 1)
-        own = jh[h][:, legs]                                                       # (H, 6, 3) heading frame
+        own = legs_h[h]                                                            # (H, 6, 3)
         moved = own + a * (found - own)
-        out[h[:, None], torch.tensor(legs, device=joints.device)[None]] = moved @ R[h]
+        out[h[:, None], leg_ids[None]] = moved @ R[h]
     return out
