@@ -48,6 +48,21 @@ def require_prior(ck: dict, path) -> dict:
     return config
 
 
+def attach_component(prior_path: str | Path, run_path: str | Path, key: str, dst: str | Path | None = None,
+                     half: bool = True) -> int:
+    """Write a prior checkpoint that carries the ``key`` entry (``{"config", "weights"}``: "lifter",
+    "legs") of a training run's checkpoint, its weights fp16 if ``half``, to ``dst`` (default: over
+    ``prior_path``, atomically). Returns the file size in bytes."""
+    prior, run = load_checkpoint(prior_path), load_checkpoint(run_path)
+    if key not in run:
+        raise ValueError(f"{run_path}: no {key} in this checkpoint")
+    w = {k: (v.half() if half and v.is_floating_point() else v) for k, v in run[key]["weights"].items()}
+    prior[key] = {"config": run[key]["config"], "weights": w, "step": run.get("step")}
+    dst = Path(dst or prior_path)
+    save_checkpoint(dst, {k: v for k, v in prior.items() if k not in ("schema_version", "kind")})
+    return dst.stat().st_size
+
+
 def export_weights(src: str | Path, dst: str | Path, half: bool = True) -> int:
     """A small inference checkpoint from a training one: EMA weights (fp16 if ``half``), config, stats,
     step and validation history; no optimiser. Returns the file size in bytes."""

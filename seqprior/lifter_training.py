@@ -226,11 +226,5 @@ def attach_lifter(prior_path: str | Path, lifter_path: str | Path, dst: str | Pa
                   half: bool = True) -> int:
     """Write a prior checkpoint that carries the lifter of a lifter run (fp16 if ``half``), to ``dst``
     (default: over ``prior_path``, atomically). Returns the file size in bytes."""
-    prior, run = load_checkpoint(prior_path), load_checkpoint(lifter_path)
-    if "lifter" not in run:
-        raise ValueError(f"{lifter_path}: not a lifter checkpoint")
-    w = {k: (v.half() if half and v.is_floating_point() else v) for k, v in run["lifter"]["weights"].items()}
-    prior["lifter"] = {"config": run["lifter"]["config"], "weights": w, "step": run.get("step")}
-    dst = Path(dst or prior_path)
-    save_checkpoint(dst, {k: v for k, v in prior.items() if k not in ("schema_version", "kind")})
-    return dst.stat().st_size
+    from .checkpoint import attach_component
+    return attach_component(prior_path, lifter_path, "lifter", dst, half)

@@ -11,6 +11,7 @@ from .camera import Camera
 from .checkpoint import CheckpointError, load_checkpoint, require_prior
 from .cleanup import close_seams, lock_feet, plant_feet
 from .diffusion import DiffusionConfig, as_generator, ddim_sample, sample_times, with_inpainting
+from .leg_completion import LegCompleter, load_leg_completer
 from .lifter import Lifter, load_lifter
 from .masks import known_to_joint_mask
 from .model import Denoiser, ModelConfig
@@ -38,9 +39,10 @@ class Prior:
     """A trained denoiser with its feature statistics and configs."""
 
     def __init__(self, model: Denoiser, stats: FeatureStats, diffusion: DiffusionConfig, device="cpu",
-                 lifter: Lifter | None = None, fps: float = 30.0):
+                 lifter: Lifter | None = None, fps: float = 30.0, legs: LegCompleter | None = None):
         self.model = model.eval().requires_grad_(False)
         self.lifter = None if lifter is None else lifter.to(device).eval().requires_grad_(False)
+        self.legs = None if legs is None else legs.eval().requires_grad_(False)   # on the CPU, as the motion is
         self.stats = FeatureStats(stats.mean.to(device), stats.std.to(device))
         self.diffusion = diffusion
         self.device = torch.device(device)
@@ -65,8 +67,10 @@ class Prior:
                                   "describes (made by another seqprior version?)") from None
         stats = FeatureStats(ck["stats"]["mean"].float(), ck["stats"]["std"].float())
         lifter = load_lifter(ck["lifter"], path or DEFAULT_CHECKPOINT) if "lifter" in ck else None
+        legs = load_leg_completer(ck["legs"], path or DEFAULT_CHECKPOINT) if "legs" in ck else None
         fps = float(ck["config"].get("data", {}).get("fps", 30.0))
-        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device, lifter, fps)
+        return cls(model.to(device), stats, from_dict(DiffusionConfig, ck["config"]["diffusion"]), device, lifter, fps,
+                   legs)
 
     # -- core: denoise a batch of windows -------------------------------------------------------------
     def denoise_windows(self, rays: Tensor, vis: Tensor, known: Tensor, known_mask: Tensor, steps: int,

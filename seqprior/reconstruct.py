@@ -15,8 +15,9 @@ keypoints without a canonical slot left out, bone scales estimated here, on ever
 changes spread to the frames between) anchored to those poses -> ground from foot contacts -> world
 frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's depth pulled
 towards the line between the run's neighbours, fading with the distance from them -> the root of long
-runs of empty frames on the line between their neighbours' again. Without a lifter, hidden joints and
-empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the
+runs of empty frames on the line between their neighbours' again -> (with a leg-completion network in
+the checkpoint) legs unseen for long moved half-way to its answer from the 3D motion around them
+(``leg_completion``). Without a lifter, hidden joints and empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the
 prior's.
 """
 from __future__ import annotations
@@ -175,6 +176,9 @@ class ReconstructConfig:
                                      # segments, legs hidden: hidden joints 101.4 -> 96.5 mm)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
+    leg_completion: float = 0.5      # with a leg-completion network in the checkpoint, how far the legs
+                                     # unseen for lift_border_min_run frames or more move to its answer
+                                     # after the refinement (``leg_completion``; 0 = off)
 
 
 def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
@@ -356,6 +360,20 @@ def pull_depth_where_unseen(motion: Motion, seen: Tensor, min_frames: int, tau: 
     return replace(motion, root_pos=root)
 
 
+def complete_unseen_legs(motion: Motion, net, seen: Tensor, cfg: ReconstructConfig) -> Motion:
+    """The legs unseen for long moved towards the leg-completion network's (``leg_completion.
+    completed_legs``), the skeleton re-aimed through them (``bvh.reaimed_rotations``: bone lengths
+    stay; the other joints' positions do not move). seen (P, T, 22) from ``joint_visibility``."""
+    from .bvh import reaimed_rotations
+    from .leg_completion import LegCompletionApply, completed_legs
+    apply = LegCompletionApply(weight=cfg.leg_completion, min_run=cfg.lift_border_min_run)
+    pos, glob = motion.fk()                                                      # (P, T, 22, 3)
+    goal = torch.stack([completed_legs(net, pos[p], seen[p], motion.fps, apply) for p in range(motion.batch)])
+    if torch.equal(goal, pos):
+        return motion
+    return replace(motion, rot=reaimed_rotations(goal, glob, motion.scales).to(motion.rot.dtype))
+
+
 def refine_fit_config(cfg: ReconstructConfig):
     """The fit baseline's ``FitConfig`` as the refinement runs it (``refine``): ``cfg``'s refine_* settings."""
     from .fit import FitConfig
@@ -409,6 +427,8 @@ def reconstruct(prior, keypoints, camera: Camera, steps: int | None = None, seed
         # with nothing to fit in empty frames the refinement moves their root off the line again
         # (its smoothness and the corrections spread from the keyframes around them): put it back
         motion = bridge_empty_frames(motion, detected, cfg.bridge_min_frames)
+        if prior.legs is not None and cfg.leg_completion > 0:
+            motion = complete_unseen_legs(motion, prior.legs, seen, cfg)
     else:
         from .fit import place_on_ground
         motion = place_on_ground(motion)
