@@ -28,7 +28,7 @@ from .skeleton import JOINT_NAMES, SKELETON
 from .windows import blend_windows, split_windows, window_starts
 
 FEATURES = len(UPPER_JOINTS) * 3 + 3 + len(LEG_JOINTS) * 4   # upper body, root velocity, seen legs, mask
-HIPS = (JOINT_NAMES.index("left_hip"), JOINT_NAMES.index("right_hip"))
+PELVIS = JOINT_NAMES.index("pelvis")     # the 2D's hip keypoints ride on it (``keypoint_formats``)
 
 
 @dataclass(frozen=True)
@@ -264,7 +264,7 @@ class LegCompletionApply:
 def completed_legs(net: LegCompleter, joints: Tensor, seen: Tensor, fps: float,
                    cfg: LegCompletionApply = LegCompletionApply()) -> Tensor:
     """One track's joints (T, 22, 3) with the unseen leg joints (``seen`` (T, 22) below 0.5) moved
-    ``cfg.weight`` of the way to the network's legs, where the upper body and both hips are seen and the
+    ``cfg.weight`` of the way to the network's legs, where the upper body and the hips' keypoints are seen and the
     leg joint's unseen run lasts ``cfg.min_run`` frames or more; the other joints unchanged."""
     from .cleanup import unknown_runs
     T = joints.shape[0]
@@ -274,9 +274,9 @@ def completed_legs(net: LegCompleter, joints: Tensor, seen: Tensor, fps: float,
     for i in range(len(legs)):
         for a, b in unknown_runs(known[:, i]):
             move[a:b, i] = b - a >= cfg.min_run
-    # its input stands on the hips (their heading, the root's path): with them unseen as well (the hips
-    # hidden with the legs) it made the held-out cases worse, 86.7 -> 89.0 mm (docs/rounds.md)
-    move &= ((seen[:, list(UPPER_JOINTS)].mean(-1) > 0.5) & (seen[:, list(HIPS)] > 0.5).all(-1))[:, None]
+    # its input stands on the hips (their heading, the root's path): with the hips' keypoints unseen as
+    # well (hidden with the legs) it made the held-out cases worse, 86.7 -> 89.0 mm (docs/rounds.md)
+    move &= ((seen[:, list(UPPER_JOINTS)].mean(-1) > 0.5) & (seen[:, PELVIS] > 0.5))[:, None]
     if not move.any():
         return joints
     W = min(cfg.window, T)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from seqprior.checkpoint import attach_component, load_checkpoint
-from seqprior.leg_completion import (FEATURES, HIPS, LEG_JOINTS, LegCompleter, LegCompletionApply, LegCompletionConfig,
+from seqprior.leg_completion import (FEATURES, LEG_JOINTS, PELVIS, LegCompleter, LegCompletionApply, LegCompletionConfig,
                                      LegTrainConfig, completed_legs, completion_features, completion_loss,
                                      train_leg_completer, training_batch)
 from seqprior.prior import Prior
@@ -84,7 +84,7 @@ def test_completion_moves_only_long_unseen_legs_where_the_upper_body_is_seen(wal
     seen = torch.ones(T, 22)
     seen[20:60, LEGS] = 0.0                    # long run: moved
     seen[100:104, LEGS] = 0.0                  # 4 frames: too short
-    seen[70:90, LEGS + list(HIPS)] = 0.0       # the hips too: its input stands on them
+    seen[70:90, LEGS + [PELVIS]] = 0.0         # the hips' keypoints too: its input stands on them
     seen[130:170, :] = 0.0                     # nothing seen: left to the rest of the pipeline
     out = completed_legs(net, joints, seen, 30.0, LegCompletionApply(weight=1.0, window=64))
     changed = (out - joints).norm(dim=-1) > 1e-7                       # (T, 22)
