@@ -6,9 +6,11 @@ body's root-relative joints, the root's velocity and the legs where they are see
 span's borders) over a window of up to ~4 s, in the heading frame of the window's centre, and regresses
 the legs. It is trained on mocap alone (the BVH clips' joints with smooth noise standing in for a
 reconstruction's errors, random spans of one or both legs hidden), so it needs no cameras and trains in
-minutes. Its answer and the pipeline's are averaged (``LegCompletionApply.weight``): two estimators
-whose errors differ (the dev script of docs/rounds.md, 2026-12-25, fifth: every 4 s segment of the
-held-out clips with the legs hidden, hidden joints 96.5 -> 86.6 mm averaged, 93.4 alone).
+minutes. Its answer and the pipeline's are blended (``LegCompletionApply.weight``, 0.3): two
+estimators whose errors differ (docs/rounds.md, 2026-12-25, fifth: through the whole pipeline, legs
+hidden for the middle 40 %, every 4 s segment of the held-out clips 96.5 -> 87.8 mm on the hidden
+joints, the benchmark's held-out 4 s cases over six draws 94.2 -> 93.5; with the hips' keypoints
+hidden too it made them worse, 86.7 -> 89.0, so it stays out there).
 Joints are (T, 22, 3) world or gravity-view positions, Y up.
 """
 from __future__ import annotations
@@ -255,7 +257,8 @@ def load_leg_completer(entry: dict, where) -> LegCompleter:
 
 @dataclass(frozen=True)
 class LegCompletionApply:
-    weight: float = 0.5              # how far the unseen leg joints move to the network's answer
+    weight: float = 0.3              # how far the unseen leg joints move to the network's answer
+                                     # (``ReconstructConfig.leg_completion`` says why)
     min_run: int = 8                 # only runs of at least this many frames with a leg joint unseen
     window: int = 128                # frames per window (the receptive field), overlapping by a quarter
 

@@ -16,7 +16,7 @@ changes spread to the frames between) anchored to those poses -> ground from foo
 frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's depth pulled
 towards the line between the run's neighbours, fading with the distance from them -> the root of long
 runs of empty frames on the line between their neighbours' again -> (with a leg-completion network in
-the checkpoint) legs unseen for long moved half-way to its answer from the 3D motion around them
+the checkpoint) legs unseen for long moved 0.3 of the way to its answer from the 3D motion around them
 (``leg_completion``). Without a lifter, hidden joints and empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the
 prior's.
 """
@@ -176,9 +176,13 @@ class ReconstructConfig:
                                      # segments, legs hidden: hidden joints 101.4 -> 96.5 mm)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
-    leg_completion: float = 0.5      # with a leg-completion network in the checkpoint, how far the legs
+    leg_completion: float = 0.3      # with a leg-completion network in the checkpoint, how far the legs
                                      # unseen for lift_border_min_run frames or more move to its answer
-                                     # after the refinement (``leg_completion``; 0 = off)
+                                     # after the refinement (``leg_completion``; 0 = off). Held-out legs
+                                     # hidden, hidden joints mm, off / 0.3 / 0.5 (the plain mean): the
+                                     # benchmark's 4 s cases over seeds 0-5 94.2 / 93.5 / 95.1 (it is
+                                     # confidently wrong on some climbing and dance draws), nine 4 s
+                                     # segments 96.5 / 87.8 / 85.3, twenty-one 2 s 88.9 / 85.1 / 85.0
 
 
 def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
