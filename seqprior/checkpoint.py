@@ -48,6 +48,18 @@ def require_prior(ck: dict, path) -> dict:
     return config
 
 
+def load_component(entry: dict, module_cls, config_cls, where, what: str):
+    """A network (``module_cls(config)``) from its checkpoint entry ``{"config": dict, "weights": state
+    dict}`` (fp16 weights back to fp32): the lifter's, the leg-completion network's."""
+    from .config import from_dict
+    net = module_cls(from_dict(config_cls, entry["config"]))
+    try:
+        net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in entry["weights"].items()})
+    except RuntimeError:
+        raise CheckpointError(f"{where}: {what} weights do not match its config") from None
+    return net
+
+
 def attach_component(prior_path: str | Path, run_path: str | Path, key: str, dst: str | Path | None = None,
                      half: bool = True) -> int:
     """Write a prior checkpoint that carries the ``key`` entry (``{"config", "weights"}``: "lifter",

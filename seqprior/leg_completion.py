@@ -15,7 +15,6 @@ Joints are (T, 22, 3) world or gravity-view positions, Y up.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -186,12 +185,6 @@ def validate_leg_completer(net: LegCompleter, seqs: list[Tensor], tc: LegTrainCo
     return float(torch.stack(errs).mean()) * 1000
 
 
-def leg_lr(step: int, tc: LegTrainConfig) -> float:
-    warm = min(1.0, (step + 1) / max(1, tc.warmup))
-    frac = min(1.0, step / max(1, tc.steps))
-    return tc.lr * warm * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac)))
-
-
 def completion_loss(pred: Tensor, legs: Tensor, known: Tensor, seen_weight: float) -> Tensor:
     """Weighted mean L2 distance (metres) of the legs, the hidden joints at weight 1. (B, T, 6, 3)."""
     w = torch.where(known, seen_weight, 1.0)
@@ -205,6 +198,7 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
     (``resume``: from there) and, given ``val_seqs``, logging ``validate_leg_completer`` on them at each
     checkpoint; ``stop_at`` stops early, as a kill would (for tests)."""
     from .checkpoint import load_checkpoint, save_checkpoint
+    from .lifter_training import lifter_lr         # the same warm-up and cosine schedule
     out = Path(out_dir)
     torch.manual_seed(tc.seed)
     net = LegCompleter(cfg)
@@ -225,7 +219,7 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
         while step < min(tc.steps, stop_at or tc.steps):
             t0 = time.time()
             for group in opt.param_groups:
-                group["lr"] = leg_lr(step, tc)
+                group["lr"] = lifter_lr(step, tc)
             x, legs, known = training_batch(seqs, tc, g)
             loss = completion_loss(net(x), legs, known, tc.seen_weight)
             opt.zero_grad(set_to_none=True)
@@ -243,14 +237,8 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
 
 def load_leg_completer(entry: dict, where) -> LegCompleter:
     """A network from its checkpoint entry ``{"config": dict, "weights": state dict}``."""
-    from .checkpoint import CheckpointError
-    from .config import from_dict
-    net = LegCompleter(from_dict(LegCompletionConfig, entry["config"]))
-    try:
-        net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in entry["weights"].items()})
-    except RuntimeError:
-        raise CheckpointError(f"{where}: leg-completion weights do not match its config") from None
-    return net.eval().requires_grad_(False)
+    from .checkpoint import load_component
+    return load_component(entry, LegCompleter, LegCompletionConfig, where, "leg-completion").eval().requires_grad_(False)
 
 
 # ------------------------------------------------------------------------------------------- inference

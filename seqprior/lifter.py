@@ -106,11 +106,5 @@ def lifter_loss(pred: Tensor, target: Tensor, weight: Tensor | None = None) -> T
 
 def load_lifter(entry: dict, where) -> Lifter:
     """A lifter from its checkpoint entry ``{"config": dict, "weights": state dict}``."""
-    from .checkpoint import CheckpointError
-    from .config import from_dict
-    lifter = Lifter(from_dict(LifterConfig, entry["config"]))
-    try:
-        lifter.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in entry["weights"].items()})
-    except RuntimeError:
-        raise CheckpointError(f"{where}: lifter weights do not match its config") from None
-    return lifter
+    from .checkpoint import load_component
+    return load_component(entry, Lifter, LifterConfig, where, "lifter")

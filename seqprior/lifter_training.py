@@ -82,6 +82,8 @@ def load_lifter_run(path: str | Path) -> LifterRun:
 
 
 def lifter_lr(step: int, tc: LifterTrainConfig) -> float:
+    """Linear warm-up, then cosine decay to ``lr * min_lr_ratio`` (any config with lr, warmup, steps and
+    min_lr_ratio: the leg-completion network's too)."""
     warm = min(1.0, (step + 1) / max(1, tc.warmup))
     frac = min(1.0, step / max(1, tc.steps))
     return tc.lr * warm * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * frac)))
