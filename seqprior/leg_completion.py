@@ -274,7 +274,8 @@ def completed_legs(net: LegCompleter, joints: Tensor, seen: Tensor, fps: float,
     starts = window_starts(T, W, max(1, round(W * 0.75)))
     x, R = completion_features(split_windows(joints[None].float(), starts, W),
                                split_windows(known[None], starts, W), fps)          # (N, W, F), (N, 3, 3)
-    pred = net(x) @ R[:, None]                                                     # (N, W, 6, 3) root-relative
+    dev = next(net.parameters()).device                        # the network may sit elsewhere than the motion
+    pred = net(x.to(dev)).to(x) @ R[:, None]                                       # (N, W, 6, 3) root-relative
     pred = blend_windows(pred.flatten(2), starts, T, W)[0].unflatten(-1, (len(legs), 3))   # (T, 6, 3)
     out = joints.clone()
     goal = joints[:, :1] + pred.to(joints)
