@@ -17,8 +17,8 @@ frame, ground at y = 0 -> where the hips or the legs are unseen for long, the ro
 towards the line between the run's neighbours, fading with the distance from them -> the root of long
 runs of empty frames on the line between their neighbours' again -> (with a leg-completion network in
 the checkpoint) legs unseen for long moved 0.3 of the way to its answer from the 3D motion around them
-(``leg_completion``). Without a lifter, hidden joints and empty frames' poses come from the prior alone. Input at another frame rate is reconstructed at the
-prior's.
+(``leg_completion``). Without a lifter, hidden joints and empty frames' poses come from the prior
+alone. Input at another frame rate is reconstructed at the prior's.
 """
 from __future__ import annotations
 
