@@ -185,6 +185,12 @@ def validate_leg_completer(net: LegCompleter, seqs: list[Tensor], tc: LegTrainCo
     return float(torch.stack(errs).mean()) * 1000
 
 
+def _as_lists(config: dict) -> dict:
+    """A config dict as JSON has it (tuples as lists), so that a stored and a fresh one compare."""
+    import json
+    return json.loads(json.dumps(config))
+
+
 def completion_loss(pred: Tensor, legs: Tensor, known: Tensor, seen_weight: float) -> Tensor:
     """Weighted mean L2 distance (metres) of the legs, the hidden joints at weight 1. (B, T, 6, 3)."""
     w = torch.where(known, seen_weight, 1.0)
@@ -199,20 +205,24 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
     checkpoint; ``stop_at`` stops early, as a kill would (for tests)."""
     from .checkpoint import load_checkpoint, save_checkpoint
     from .lifter_training import lifter_lr         # the same warm-up and cosine schedule
+    from .training import _without_steps
     out = Path(out_dir)
     torch.manual_seed(tc.seed)
     net = LegCompleter(cfg)
     opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     g, step = torch.Generator().manual_seed(tc.seed), 0
+    config = {"legs": cfg.to_dict(), "train": tc.to_dict()}
     if resume and (out / "last.pt").exists():
         ck = load_checkpoint(out / "last.pt")
+        if _without_steps(_as_lists(ck["config"])) != _without_steps(_as_lists(config)):
+            raise ValueError(f"{out / 'last.pt'}: --resume with a different leg-completion config (only steps may change)")
         net.load_state_dict(ck["legs"]["weights"])
         opt.load_state_dict(ck["optimizer"])
         g.set_state(ck["rng"])
         step = int(ck["step"])
         log(f"resumed from {out / 'last.pt'} at step {step}")
     save = lambda: save_checkpoint(out / "last.pt", {  # noqa: E731
-        "config": {"legs": cfg.to_dict(), "train": tc.to_dict()}, "step": step, "optimizer": opt.state_dict(),
+        "config": config, "step": step, "optimizer": opt.state_dict(),
         "legs": {"config": cfg.to_dict(), "weights": net.state_dict()}, "rng": g.get_state()})
     out.mkdir(parents=True, exist_ok=True)
     with Progress(tc.steps, "legs", start=step) as bar:

@@ -50,7 +50,11 @@ def main(argv=None) -> int:
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "config.json").write_text(json.dumps(tc.to_dict(), indent=1))
-    net = train_leg_completer(seqs, args.out, tc, resume=args.resume, val_seqs=held)
+    try:
+        net = train_leg_completer(seqs, args.out, tc, resume=args.resume, val_seqs=held)
+    except (ValueError, CheckpointError) as e:                        # a run folder of another config
+        print(f"seqprior-train-legs: {e}", file=sys.stderr)
+        return 2
     result = {"steps": tc.steps, "clips": len(seqs), "held_out": len(held), "out": str(args.out / "last.pt")}
     if held:
         result["val_hidden_mm"] = round(validate_leg_completer(net, held, tc), 1)
