@@ -15,6 +15,7 @@ Joints are (T, 22, 3) world or gravity-view positions, Y up.
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -187,7 +188,6 @@ def validate_leg_completer(net: LegCompleter, seqs: list[Tensor], tc: LegTrainCo
 
 def _as_lists(config: dict) -> dict:
     """A config dict as JSON has it (tuples as lists), so that a stored and a fresh one compare."""
-    import json
     return json.loads(json.dumps(config))
 
 
@@ -201,7 +201,7 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
                         cfg: LegCompletionConfig = LegCompletionConfig(), resume: bool = False,
                         log=print, stop_at: int | None = None, val_seqs: list[Tensor] | None = None) -> LegCompleter:
     """Train on joint sequences (each (T, 22, 3)) to ``tc.steps``, checkpointing to ``out_dir/last.pt``
-    (``resume``: from there) and, given ``val_seqs``, logging ``validate_leg_completer`` on them at each
+    (``resume``: from there; another config but the steps is a ValueError) with ``out_dir/config.json`` and, given ``val_seqs``, logging ``validate_leg_completer`` on them at each
     checkpoint; ``stop_at`` stops early, as a kill would (for tests)."""
     from .checkpoint import load_checkpoint, save_checkpoint
     from .lifter_training import lifter_lr         # the same warm-up and cosine schedule
@@ -225,6 +225,7 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
         "config": config, "step": step, "optimizer": opt.state_dict(),
         "legs": {"config": cfg.to_dict(), "weights": net.state_dict()}, "rng": g.get_state()})
     out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config, indent=1))    # after the resume check: never another run's
     with Progress(tc.steps, "legs", start=step) as bar:
         while step < min(tc.steps, stop_at or tc.steps):
             t0 = time.time()

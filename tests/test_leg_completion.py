@@ -121,8 +121,10 @@ def test_resume_matches_uninterrupted_and_the_entry_loads_with_the_prior(walks, 
     assert load_checkpoint(tmp_path / "killed" / "last.pt")["step"] == 4
     for p, q in zip(full.state_dict().values(), resumed.state_dict().values()):
         assert torch.allclose(p, q, atol=1e-6)
+    stored = (tmp_path / "killed" / "config.json").read_text()
     with pytest.raises(ValueError, match="different leg-completion config"):
         train_leg_completer(seqs, tmp_path / "killed", replace(_tiny_train(4), lr=0.5), TINY, resume=True, **quiet)
+    assert (tmp_path / "killed" / "config.json").read_text() == stored            # the run's own config kept
     attach_component(tiny_checkpoint, tmp_path / "full" / "last.pt", "legs", tmp_path / "both.pt")
     prior = Prior.load(tmp_path / "both.pt")
     assert prior.legs is not None and Prior.load(tiny_checkpoint).legs is None

@@ -45,14 +45,8 @@ def main(argv=None) -> int:
         seqs, held = bvh_joint_sequences(args.bvh, tc)
         if not seqs:
             raise ValueError(f"{args.bvh}: no clip left for training once the holdout is taken out")
-    except (ValueError, CheckpointError) as e:     # DataError is a ValueError
-        print(f"seqprior-train-legs: {e}", file=sys.stderr)
-        return 2
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "config.json").write_text(json.dumps(tc.to_dict(), indent=1))
-    try:
         net = train_leg_completer(seqs, args.out, tc, resume=args.resume, val_seqs=held)
-    except (ValueError, CheckpointError) as e:                        # a run folder of another config
+    except (ValueError, CheckpointError) as e:     # DataError is a ValueError; so is resuming another config
         print(f"seqprior-train-legs: {e}", file=sys.stderr)
         return 2
     result = {"steps": tc.steps, "clips": len(seqs), "held_out": len(held), "out": str(args.out / "last.pt")}
