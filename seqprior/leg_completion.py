@@ -5,12 +5,13 @@ from the 2D of the upper body alone. This network reads the reconstruction itsel
 body's root-relative joints, the root's velocity and the legs where they are seen (the poses at the
 span's borders) over a window of up to ~4 s, in the heading frame of the window's centre, and regresses
 the legs. It is trained on mocap alone (the BVH clips' joints with smooth noise standing in for a
-reconstruction's errors, random spans of one or both legs hidden), so it needs no cameras and trains in
-minutes. Its answer and the pipeline's are blended (``LegCompletionApply.weight``, 0.3): two
-estimators whose errors differ (docs/rounds.md, 2026-12-25, fifth: through the whole pipeline, legs
-hidden for the middle 40 %, every 4 s segment of the held-out clips 96.5 -> 87.8 mm on the hidden
-joints, the benchmark's held-out 4 s cases over six draws 94.2 -> 93.5; with the hips' keypoints
-hidden too it made them worse, 86.7 -> 89.0, so it stays out there).
+reconstruction's errors, random spans of one or both legs hidden), so it needs no cameras. It is four
+members trained side by side, each from its own initialisation on its own batches:
+their mean is the answer, and their spread says how far to trust it against the pipeline's own legs
+(``LegCompletionApply``: inverse-variance weighting with the pipeline's error taken as constant). One
+weight for every joint was confidently wrong on some climbing and dance draws; weighting by the
+members' spread does better on every held-out case set (docs/rounds.md, 2026-12-25, sixth). With the
+hips' keypoints hidden too it made things worse, so it stays out there.
 Joints are (T, 22, 3) world or gravity-view positions, Y up.
 """
 from __future__ import annotations
@@ -35,22 +36,24 @@ PELVIS = JOINT_NAMES.index("pelvis")     # the 2D's hip keypoints ride on it (``
 
 @dataclass(frozen=True)
 class LegCompletionConfig:
-    width: int = 256
+    width: int = 128
     dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 32, 1)   # receptive field 1 + 2 * sum = 129 frames
     kernel: int = 3
     dropout: float = 0.1
+    members: int = 4                 # networks trained side by side from their own initialisations and
+                                     # batches: where they disagree the answer is trusted less
+                                     # (``LegCompletionApply.spread``)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-class LegCompleter(nn.Module):
-    """features (B, T, FEATURES) from ``completion_features`` -> legs (B, T, 6, 3), root-relative,
-    in the features' heading frame."""
+class LegMember(nn.Module):
+    """One member: features (B, T, FEATURES) -> legs (B, T, 6, 3), root-relative, in the features'
+    heading frame."""
 
-    def __init__(self, cfg: LegCompletionConfig = LegCompletionConfig()):
+    def __init__(self, cfg: LegCompletionConfig):
         super().__init__()
-        self.cfg = cfg
         self.embed = nn.Linear(FEATURES, cfg.width)
         self.blocks = nn.Sequential(*[TemporalBlock(cfg.width, cfg.kernel, d, cfg.dropout) for d in cfg.dilations])
         self.norm_out = nn.LayerNorm(cfg.width)
@@ -60,6 +63,19 @@ class LegCompleter(nn.Module):
         B, T, _ = x.shape
         h = self.blocks(self.embed(x))                                             # (B, T, C)
         return self.out(self.norm_out(h)).reshape(B, T, len(LEG_JOINTS), 3)
+
+
+class LegCompleter(nn.Module):
+    """features (B, T, FEATURES) from ``completion_features`` -> every member's legs (M, B, T, 6, 3),
+    root-relative, in the features' heading frame."""
+
+    def __init__(self, cfg: LegCompletionConfig = LegCompletionConfig()):
+        super().__init__()
+        self.cfg = cfg
+        self.members = nn.ModuleList([LegMember(cfg) for _ in range(cfg.members)])
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.stack([m(x) for m in self.members])                          # (M, B, T, 6, 3)
 
 
 def completion_features(joints: Tensor, known: Tensor, fps: float) -> tuple[Tensor, Tensor]:
@@ -174,14 +190,14 @@ def bvh_joint_sequences(bvh_dir: str | Path, tc: LegTrainConfig) -> tuple[list[T
 @torch.no_grad()
 def validate_leg_completer(net: LegCompleter, seqs: list[Tensor], tc: LegTrainConfig, batches: int = 8,
                            seed: int = 987654) -> float:
-    """Mean error (mm) of the hidden leg joints, root-relative, on windows of ``seqs`` drawn with a
-    fixed seed (the same windows every time)."""
+    """Mean error (mm) of the members' mean on the hidden leg joints, root-relative, on windows of
+    ``seqs`` drawn with a fixed seed (the same windows every time)."""
     g, errs = torch.Generator().manual_seed(seed), []
     was = net.training
     net.eval()
     for _ in range(batches):
         x, legs, known = training_batch(seqs, tc, g)
-        errs.append((net(x) - legs).norm(dim=-1)[~known].mean())
+        errs.append((net(x).mean(0) - legs).norm(dim=-1)[~known].mean())
     net.train(was)
     return float(torch.stack(errs).mean()) * 1000
 
@@ -195,6 +211,16 @@ def completion_loss(pred: Tensor, legs: Tensor, known: Tensor, seen_weight: floa
     """Weighted mean L2 distance (metres) of the legs, the hidden joints at weight 1. (B, T, 6, 3)."""
     w = torch.where(known, seen_weight, 1.0)
     return ((pred - legs).norm(dim=-1) * w).sum() / w.sum()
+
+
+def _member_step(member: LegMember, seqs: list[Tensor], tc: LegTrainConfig, g: torch.Generator) -> float:
+    """One member's gradients on its own batch (the members see different windows), clipped on their
+    own; returns its loss (metres)."""
+    x, legs, known = training_batch(seqs, tc, g)
+    loss = completion_loss(member(x), legs, known, tc.seen_weight)
+    loss.backward()
+    nn.utils.clip_grad_norm_(member.parameters(), tc.grad_clip)
+    return float(loss.detach())
 
 
 def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainConfig = LegTrainConfig(),
@@ -231,14 +257,11 @@ def train_leg_completer(seqs: list[Tensor], out_dir: str | Path, tc: LegTrainCon
             t0 = time.time()
             for group in opt.param_groups:
                 group["lr"] = lifter_lr(step, tc)
-            x, legs, known = training_batch(seqs, tc, g)
-            loss = completion_loss(net(x), legs, known, tc.seen_weight)
             opt.zero_grad(set_to_none=True)
-            loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)
+            loss = sum(_member_step(member, seqs, tc, g) for member in net.members) / len(net.members)
             opt.step()
             step += 1
-            bar.update(1, loss_mm=float(loss.detach()) * 1000, s_per_step=time.time() - t0)
+            bar.update(1, loss_mm=loss * 1000, s_per_step=time.time() - t0)
             if step % tc.ckpt_every == 0 or step == tc.steps or step == stop_at:
                 save()
                 if val_seqs:
@@ -256,39 +279,57 @@ def load_leg_completer(entry: dict, where) -> LegCompleter:
 
 @dataclass(frozen=True)
 class LegCompletionApply:
-    weight: float = 0.3              # how far the unseen leg joints move to the network's answer
-                                     # (``ReconstructConfig.leg_completion`` says why)
+    weight: float = 0.7              # how far the unseen leg joints move to the members' mean where they
+                                     # agree (``ReconstructConfig.leg_completion`` says why)
+    spread: float = 0.06             # metres: where the members' spread about their mean is this, half as far
     min_run: int = 8                 # only runs of at least this many frames with a leg joint unseen
     window: int = 128                # frames per window (the receptive field), overlapping by a quarter
 
 
-@torch.no_grad()
-def completed_legs(net: LegCompleter, joints: Tensor, seen: Tensor, fps: float,
-                   cfg: LegCompletionApply = LegCompletionApply()) -> Tensor:
-    """One track's joints (T, 22, 3) with the unseen leg joints (``seen`` (T, 22) below 0.5) moved
-    ``cfg.weight`` of the way to the network's legs, where the upper body and the hips' keypoints are seen and the
-    leg joint's unseen run lasts ``cfg.min_run`` frames or more; the other joints unchanged."""
+def moving_legs(seen: Tensor, min_run: int) -> Tensor:
+    """(T, 22) visibility -> (T, 6) bool: the leg joints to complete, those in unseen runs of ``min_run``
+    frames or more where the upper body and the hips' keypoints are seen."""
     from .cleanup import unknown_runs
-    T = joints.shape[0]
-    legs = list(LEG_JOINTS)
-    known = seen[:, legs] > 0.5                                                    # (T, 6)
-    move = torch.zeros(T, len(legs), dtype=torch.bool)
-    for i in range(len(legs)):
+    known = seen[:, list(LEG_JOINTS)] > 0.5                                         # (T, 6)
+    move = torch.zeros_like(known)
+    for i in range(known.shape[1]):
         for a, b in unknown_runs(known[:, i]):
-            move[a:b, i] = b - a >= cfg.min_run
+            move[a:b, i] = b - a >= min_run
     # its input stands on the hips (their heading, the root's path): with the hips' keypoints unseen as
     # well (hidden with the legs) it made the held-out cases worse, 86.7 -> 89.0 mm (docs/rounds.md)
-    move &= ((seen[:, list(UPPER_JOINTS)].mean(-1) > 0.5) & (seen[:, PELVIS] > 0.5))[:, None]
-    if not move.any():
-        return joints
-    W = min(cfg.window, T)
+    return move & ((seen[:, list(UPPER_JOINTS)].mean(-1) > 0.5) & (seen[:, PELVIS] > 0.5))[:, None]
+
+
+@torch.no_grad()
+def member_legs(net: LegCompleter, joints: Tensor, known: Tensor, fps: float, window: int) -> tuple[Tensor, Tensor]:
+    """One track's joints (T, 22, 3) and the leg joints seen (T, 6) -> the members' mean legs (T, 6, 3),
+    root-relative in the joints' frame, and the members' RMS distance from it (T, 6), over windows of
+    ``window`` frames overlapping by a quarter."""
+    T = joints.shape[0]
+    W = min(window, T)
     starts = window_starts(T, W, max(1, round(W * 0.75)))
     x, R = completion_features(split_windows(joints[None].float(), starts, W),
                                split_windows(known[None], starts, W), fps)          # (N, W, F), (N, 3, 3)
     dev = next(net.parameters()).device                        # the network may sit elsewhere than the motion
-    pred = net(x.to(dev)).to(x) @ R[:, None]                                       # (N, W, 6, 3) root-relative
-    pred = blend_windows(pred.flatten(2), starts, T, W)[0].unflatten(-1, (len(legs), 3))   # (T, 6, 3)
+    pred = net(x.to(dev)).to(x) @ R[None, :, None]                                 # (M, N, W, 6, 3)
+    mean = pred.mean(0)
+    spread = (pred - mean).square().sum(-1).mean(0).sqrt()                         # (N, W, 6)
+    return (blend_windows(mean.flatten(2), starts, T, W)[0].unflatten(-1, (len(LEG_JOINTS), 3)),
+            blend_windows(spread, starts, T, W)[0])
+
+
+def completed_legs(net: LegCompleter, joints: Tensor, seen: Tensor, fps: float,
+                   cfg: LegCompletionApply = LegCompletionApply()) -> Tensor:
+    """One track's joints (T, 22, 3) with the leg joints of ``moving_legs`` (``seen`` (T, 22)) moved
+    towards the members' mean, ``cfg.weight / (1 + (spread / cfg.spread)^2)`` of the way (inverse-variance
+    weighting with the pipeline's own error taken as constant); the other joints unchanged."""
+    move = moving_legs(seen, cfg.min_run)
+    if not move.any():
+        return joints
+    legs = list(LEG_JOINTS)
+    mean, spread = member_legs(net, joints, seen[:, legs] > 0.5, fps, cfg.window)
+    w = (cfg.weight / (1 + (spread / cfg.spread).square())).to(joints)             # (T, 6)
+    goal = joints[:, :1] + mean.to(joints)
     out = joints.clone()
-    goal = joints[:, :1] + pred.to(joints)
-    out[:, legs] = torch.where(move[..., None], joints[:, legs] + cfg.weight * (goal - joints[:, legs]), joints[:, legs])
+    out[:, legs] = torch.where(move[..., None], joints[:, legs] + w[..., None] * (goal - joints[:, legs]), joints[:, legs])
     return out

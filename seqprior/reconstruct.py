@@ -176,13 +176,16 @@ class ReconstructConfig:
                                      # segments, legs hidden: hidden joints 101.4 -> 96.5 mm)
     lift_weight: float = 0.0         # refinement: pull towards the lifter's root-relative joints where
                                      # their keypoints are seen (per squared metre; 0 = off)
-    leg_completion: float = 0.3      # with a leg-completion network in the checkpoint, how far the legs
-                                     # unseen for lift_border_min_run frames or more move to its answer
-                                     # after the refinement (``leg_completion``; 0 = off). Held-out legs
-                                     # hidden, hidden joints mm, off / 0.3 / 0.5 (the plain mean): the
-                                     # benchmark's 4 s cases over seeds 0-5 94.2 / 93.5 / 95.1 (it is
-                                     # confidently wrong on some climbing and dance draws), nine 4 s
-                                     # segments 96.5 / 87.8 / 85.3, twenty-one 2 s 88.9 / 85.1 / 85.0
+    leg_completion: float = 0.7      # with a leg-completion network in the checkpoint, how far the legs
+                                     # unseen for lift_border_min_run frames or more move to its members'
+                                     # mean where they agree, after the refinement (``leg_completion``;
+                                     # 0 = off); less where they disagree:
+    leg_completion_spread: float = 0.06  # metres of the members' spread at which they move half as far.
+                                     # Held-out legs hidden, hidden joints mm (docs/rounds.md, 2026-12-25,
+                                     # sixth): one weight for every joint, 0.3 / 0.5, against this: the
+                                     # benchmark's held-out 4 s cases of seeds 0-2 91.8 / 91.3 -> 87.5,
+                                     # nine 4 s segments 89.4 / 87.9 -> 86.4, twenty-one 2 s 85.1 / 84.2
+                                     # -> 83.7 (off: 96.4, 96.5, 88.9)
 
 
 def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
@@ -370,7 +373,8 @@ def complete_unseen_legs(motion: Motion, net, seen: Tensor, cfg: ReconstructConf
     stay; the other joints' positions do not move). seen (P, T, 22) from ``joint_visibility``."""
     from .bvh import reaimed_rotations
     from .leg_completion import LegCompletionApply, completed_legs
-    apply = LegCompletionApply(weight=cfg.leg_completion, min_run=cfg.lift_border_min_run)
+    apply = LegCompletionApply(weight=cfg.leg_completion, spread=cfg.leg_completion_spread,
+                               min_run=cfg.lift_border_min_run)
     pos, glob = motion.fk()                                                      # (P, T, 22, 3)
     goal = torch.stack([completed_legs(net, pos[p], seen[p], motion.fps, apply) for p in range(motion.batch)])
     if torch.equal(goal, pos):

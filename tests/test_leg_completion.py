@@ -8,7 +8,7 @@ import torch
 
 from seqprior.checkpoint import attach_component, load_checkpoint
 from seqprior.leg_completion import (FEATURES, LEG_JOINTS, PELVIS, LegCompleter, LegCompletionApply, LegCompletionConfig,
-                                     LegTrainConfig, completed_legs, completion_features, completion_loss,
+                                     LegTrainConfig, completed_legs, completion_features, completion_loss, member_legs,
                                      train_leg_completer, training_batch)
 from seqprior.prior import Prior
 from seqprior.reconstruct import ReconstructConfig, complete_unseen_legs
@@ -17,7 +17,7 @@ from seqprior.synthetic.compose import SyntheticConfig, generate
 from train import legs_cli
 
 LEGS = list(LEG_JOINTS)
-TINY = LegCompletionConfig(width=16, dilations=(1, 2), dropout=0.0)
+TINY = LegCompletionConfig(width=16, dilations=(1, 2), dropout=0.0, members=2)
 CMU = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cmu"
 
 
@@ -30,6 +30,16 @@ def walks():
 
 def _tiny_train(steps=3, **kw):
     return LegTrainConfig(steps=steps, batch_size=4, window=(24, 40), warmup=1, ckpt_every=1, **kw)
+
+
+def _untrained_net(agree: bool = False) -> LegCompleter:
+    """A TINY network whose answer is far from any pose; ``agree``: its members identical."""
+    net = LegCompleter(TINY).eval()
+    for m in net.members:
+        torch.nn.init.normal_(m.out.weight, std=0.1)
+    if agree:
+        net.members[1].load_state_dict(net.members[0].state_dict())
+    return net
 
 
 def test_features_do_not_depend_on_where_the_body_stands_or_faces():
@@ -66,7 +76,7 @@ def test_tiny_overfit_reduces_loss(walks):
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     losses = []
     for _ in range(80):
-        loss = completion_loss(net(x), legs, known, 0.1)
+        loss = sum(completion_loss(pred, legs, known, 0.1) for pred in net(x))     # each member on its own
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -77,8 +87,7 @@ def test_tiny_overfit_reduces_loss(walks):
 def test_completion_moves_only_long_unseen_legs_where_the_upper_body_is_seen(walks):
     seqs, _ = walks
     torch.manual_seed(0)
-    net = LegCompleter(TINY).eval()
-    torch.nn.init.normal_(net.out.weight, std=0.1)
+    net = _untrained_net()
     joints = seqs[0]
     T = joints.shape[0]
     seen = torch.ones(T, 22)
@@ -94,11 +103,33 @@ def test_completion_moves_only_long_unseen_legs_where_the_upper_body_is_seen(wal
     assert torch.equal(completed_legs(net, joints, torch.ones(T, 22), 30.0), joints)
 
 
+def test_members_that_disagree_move_the_legs_less(walks):
+    seqs, _ = walks
+    joints = seqs[0]
+    T = joints.shape[0]
+    seen = torch.ones(T, 22)
+    seen[20:80, LEGS] = 0.0
+    cfg = LegCompletionApply(weight=0.6, spread=0.05, window=64)
+    agree = _untrained_net(agree=True)
+    mean, spread = member_legs(agree, joints, seen[:, LEGS] > 0.5, 30.0, 64)
+    assert spread.abs().max() < 1e-6
+    goal = joints[:, :1] + mean
+    out = completed_legs(agree, joints, seen, 30.0, cfg)            # they agree: the whole weight
+    assert torch.allclose(out[20:80, LEGS], joints[20:80, LEGS] + 0.6 * (goal - joints[:, LEGS])[20:80], atol=1e-6)
+    torch.manual_seed(1)
+    apart = _untrained_net()
+    mean, spread = member_legs(apart, joints, seen[:, LEGS] > 0.5, 30.0, 64)
+    assert spread[20:80].min() > 0.01
+    moved = (completed_legs(apart, joints, seen, 30.0, cfg) - joints)[20:80, LEGS].norm(dim=-1)
+    full = (joints[:, :1] + mean - joints[:, LEGS])[20:80].norm(dim=-1)
+    w = 0.6 / (1 + (spread[20:80] / 0.05).square())
+    assert torch.allclose(moved, w * full, atol=1e-5) and (moved < 0.6 * full - 1e-4).all()
+
+
 def test_reconstruction_stage_keeps_the_other_joints_and_the_bones(walks):
     _, motion = walks
     torch.manual_seed(0)
-    net = LegCompleter(TINY).eval()
-    torch.nn.init.normal_(net.out.weight, std=0.1)
+    net = _untrained_net()
     seen = torch.ones(motion.batch, motion.frames, 22)
     seen[:, 40:100, LEGS] = 0.0
     out = complete_unseen_legs(motion, net, seen, ReconstructConfig())
