@@ -10,7 +10,7 @@ members trained side by side, each from its own initialisation on its own batche
 their mean is the answer, and their spread says how far to trust it against the pipeline's own legs
 (``LegCompletionApply``: inverse-variance weighting with the pipeline's error taken as constant). One
 weight for every joint was confidently wrong on some climbing and dance draws; weighting by the
-members' spread does better on every held-out case set (docs/rounds.md, 2026-12-25, sixth). With the
+members' spread does better on every held-out CMU case set (docs/rounds.md, 2026-12-25, sixth). With the
 hips' keypoints hidden too it made things worse, so it stays out there.
 Joints are (T, 22, 3) world or gravity-view positions, Y up.
 """

@@ -182,10 +182,10 @@ class ReconstructConfig:
                                      # 0 = off); less where they disagree:
     leg_completion_spread: float = 0.06  # metres of the members' spread at which they move half as far.
                                      # Held-out legs hidden, hidden joints mm (docs/rounds.md, 2026-12-25,
-                                     # sixth): one weight for every joint, 0.3 / 0.5, against this: the
-                                     # benchmark's held-out 4 s cases of seeds 0-2 91.8 / 91.3 -> 87.5,
-                                     # nine 4 s segments 89.4 / 87.9 -> 86.4, twenty-one 2 s 85.1 / 84.2
-                                     # -> 83.7 (off: 96.4, 96.5, 88.9)
+                                     # sixth; off / one network at 0.3 for every joint / this): the
+                                     # benchmark's held-out 4 s cases of seeds 0-2 96.4 / 91.8 / 86.6,
+                                     # nine 4 s segments 96.5 / 87.8 / 85.9, twenty-one 2 s 88.9 / 85.1 /
+                                     # 84.5, the benchmark's six draws 94.2 / 93.5 / 90.0
 
 
 def observation_rays(kp_canon: Tensor, camera: Camera) -> tuple[Tensor, Tensor]:
