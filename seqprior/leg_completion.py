@@ -289,12 +289,9 @@ class LegCompletionApply:
 def moving_legs(seen: Tensor, min_run: int) -> Tensor:
     """(T, 22) visibility -> (T, 6) bool: the leg joints to complete, those in unseen runs of ``min_run``
     frames or more where the upper body and the hips' keypoints are seen."""
-    from .cleanup import unknown_runs
-    known = seen[:, list(LEG_JOINTS)] > 0.5                                         # (T, 6)
-    move = torch.zeros_like(known)
-    for i in range(known.shape[1]):
-        for a, b in unknown_runs(known[:, i]):
-            move[a:b, i] = b - a >= min_run
+    from .unseen_spans import run_lengths
+    unseen = seen[:, list(LEG_JOINTS)] <= 0.5                                       # (T, 6)
+    move = unseen & (run_lengths(unseen.T).T >= min_run)
     # its input stands on the hips (their heading, the root's path): with the hips' keypoints unseen as
     # well (hidden with the legs) it made the held-out cases worse, 86.7 -> 89.0 mm (docs/rounds.md)
     return move & ((seen[:, list(UPPER_JOINTS)].mean(-1) > 0.5) & (seen[:, PELVIS] > 0.5))[:, None]

@@ -16,9 +16,9 @@ changes spread to the frames between) anchored to those poses -> ground from foo
 frame, ground at y = 0 -> where the hips or the legs are unseen for long, the root's depth pulled
 towards the line between the run's neighbours, fading with the distance from them -> the root of long
 runs of empty frames on the line between their neighbours' again -> (with a leg-completion network in
-the checkpoint) legs unseen for long moved 0.3 of the way to its answer from the 3D motion around them
-(``leg_completion``). Without a lifter, hidden joints and empty frames' poses come from the prior
-alone. Input at another frame rate is reconstructed at the prior's.
+the checkpoint) legs unseen for long moved towards its members' answer from the 3D motion around them,
+the further the more they agree (``leg_completion``). Without a lifter, hidden joints and empty frames'
+poses come from the prior alone. Input at another frame rate is reconstructed at the prior's.
 """
 from __future__ import annotations
 
